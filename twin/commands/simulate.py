@@ -1,0 +1,62 @@
+"""``twin simulate``: one trajectory to .npz."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twin.commands._args import (
+    add_bearing_args,
+    bearing_from_args,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
+from twin.profiles import PAPER_SAMPLES, PROFILES, LoadProfile, read_force_csv
+from twin.simulator import simulate
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="simulate one trajectory and save it as .npz",
+                       description="Integrate the 2D bearing model from rest under a load profile and save "
+                                   "every observable (SI units) to an .npz file.")
+    add_bearing_args(p)
+    p.add_argument("--load", type=nonneg_float, default=13000.0, metavar="F0", help="load F0 in N (default 13000)")
+    p.add_argument("--profile", choices=PROFILES, default="paper", help="load profile (default paper)")
+    p.add_argument("--samples", type=positive_int, default=PAPER_SAMPLES, help="number of samples (default 7500)")
+    p.add_argument("--sample-period", type=positive_float, default=None, metavar="S",
+                   help="output sample period in s (default 2e-5)")
+    p.add_argument("--integrator-step", type=positive_float, default=None, metavar="S",
+                   help="largest RK4 step in s (default 1e-6)")
+    p.add_argument("--force-csv", type=Path, default=None, metavar="FILE",
+                   help="outer-ring force per sample, header 'fx,fy' (N); overrides --load/--profile/--samples")
+    p.add_argument("--out", type=Path, required=True, help="output .npz")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = bearing_from_args(args, sample_period=args.sample_period, integrator_step=args.integrator_step)
+    if args.force_csv is not None:
+        f_ext = read_force_csv(args.force_csv)
+    else:
+        f_ext = LoadProfile(args.profile, args.load, period=args.samples).forces(0, args.samples, cfg.sample_period)
+    t0 = time.perf_counter()
+    traj = simulate(cfg, f_ext)
+    wall = time.perf_counter() - t0
+    path = traj.save(args.out)
+    if not args.quiet:
+        q = traj.roller_loads
+        j = int(np.argmax(q[-1]))
+        print(f"simulated Z={cfg.n_rollers}, {len(traj)} samples of {cfg.sample_period * 1e6:g} us "
+              f"({traj.t[-1] + cfg.sample_period:.4g} s), RK4 step {cfg.step * 1e6:.3g} us, in {wall:.2f} s")
+        print(f"  final load |F| = {np.linalg.norm(traj.f_ext[-1]):.1f} N; max roller load {q[-1, j]:.1f} N "
+              f"(roller {j}); peak over run {q.max():.1f} N")
+        print(f"  inner ring at ({traj.ir_pos[-1, 0] * 1e3:.5f}, {traj.ir_pos[-1, 1] * 1e3:.5f}) mm, "
+              f"outer ring at ({traj.or_pos[-1, 0] * 1e3:.5f}, {traj.or_pos[-1, 1] * 1e3:.5f}) mm")
+        print(f"  loaded rollers at the end: {int((q[-1] > 0).sum())} of {cfg.n_rollers}")
+        print(f"wrote {path}")
+    return 0

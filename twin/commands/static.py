@@ -1,0 +1,42 @@
+"""``twin static``: the quasi-static load distribution."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from twin.commands._args import add_bearing_args, bearing_from_args, nonneg_float
+from twin.static import static_solution
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("static", help="quasi-static roller load distribution under a constant load",
+                       description="Solve the static equilibrium of the bearing under a constant vertical "
+                                   "load (scipy root finding) and print each roller's load.")
+    add_bearing_args(p)
+    p.add_argument("--load", type=nonneg_float, required=True, metavar="F", help="load F in N (force (0, -F))")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = bearing_from_args(args)
+    sol = static_solution(cfg, args.load)
+    if args.json:
+        print(json.dumps({
+            "n_rollers": cfg.n_rollers, "load_N": args.load, "clearance_m": cfg.clearance,
+            "ir_pos_m": sol.ir_pos.tolist(), "or_pos_m": sol.or_pos.tolist(),
+            "roller_angles_rad": sol.roller_angles.tolist(), "roller_loads_N": sol.roller_loads.tolist(),
+        }, indent=2))
+        return 0
+    print(f"Z = {cfg.n_rollers}, F = {args.load:.1f} N, clearance = {cfg.clearance * 1e6:.2f} um")
+    print(f"{'roller':>6} {'angle/deg':>10} {'load/N':>12}")
+    for j, (a, q) in enumerate(zip(sol.roller_angles, sol.roller_loads, strict=True)):
+        print(f"{j:>6d} {np.degrees(a):>10.2f} {q:>12.2f}")
+    if args.load > 0:
+        print(f"Z Q_max / F = {sol.stribeck_number:.4f} (Stribeck, line contact, no clearance: 4.08)")
+    print(f"inner ring y = {sol.ir_pos[1] * 1e3:.6f} mm, outer ring y = {sol.or_pos[1] * 1e3:.6f} mm, "
+          f"approach = {sol.rel_disp[1] * 1e6:.3f} um")
+    return 0

@@ -1,0 +1,180 @@
+"""The bearing configuration: every physical and numerical parameter, in SI units.
+
+One frozen dataclass holds geometry, contact law, ring masses, ground springs and dampers and
+the integrator settings, so a trajectory, a data set or a model checkpoint can record exactly the
+bearing it belongs to (as JSON) and a user can override any of it from a TOML file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.errors import ConfigError
+
+#: Palmgren/Harris line-contact constant: Q = 8.06e4 * l**(8/9) * delta**(10/9), Q in N,
+#: l and delta in mm.
+LINE_CONTACT_COEFF_MM = 8.06e4
+
+
+def line_contact_stiffness(roller_length: float) -> float:
+    """Stiffness K_c of one roller-raceway line contact in N/m^(10/9) (l in m)."""
+    k_mm = LINE_CONTACT_COEFF_MM * (roller_length * 1e3) ** (8.0 / 9.0)  # N/mm^(10/9)
+    return k_mm * 1e3 ** (10.0 / 9.0)  # delta in m: (1e3 * delta_m)^(10/9)
+
+
+@dataclass(frozen=True)
+class BearingConfig:
+    """A 2D cylindrical roller bearing (defaults: SKF N209 ECP-like, 15 rollers, stationary).
+
+    Lengths in m, masses in kg, stiffness in N/m, damping in N s/m, times in s.
+    """
+
+    n_rollers: int = 15
+    pitch_diameter: float = 65.5e-3
+    roller_diameter: float = 11.0e-3
+    roller_length: float = 12.0e-3
+    #: radial clearance c_r (m): roller j is loaded when the ring approach along e_j exceeds it.
+    clearance: float = 0.0
+    inner_mass: float = 0.135
+    outer_mass: float = 0.161
+    #: inner ring to ground, in x and y (N/m); the outer ring has no spring, only the rollers hold it
+    inner_stiffness: float = 5.0e6
+    inner_damping: float = 5.0e4
+    outer_damping: float = 1.0e4
+    #: largest RK4 step (s); each sample period is split into equal steps no longer than this
+    integrator_step: float = 1.0e-6
+    #: output sample period (s); 20 us = 50 kHz
+    sample_period: float = 20.0e-6
+    #: optional override of the single-raceway contact stiffness K_c (N/m^(10/9))
+    contact_stiffness: float | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # -- derived quantities -------------------------------------------------------------
+    @property
+    def inner_race_radius(self) -> float:
+        """r_i = (d_m - D) / 2 (m)."""
+        return (self.pitch_diameter - self.roller_diameter) / 2.0
+
+    @property
+    def outer_race_radius(self) -> float:
+        """r_o = (d_m + D) / 2 (m)."""
+        return (self.pitch_diameter + self.roller_diameter) / 2.0
+
+    @property
+    def k_contact(self) -> float:
+        """K_c of one raceway contact, N/m^(10/9)."""
+        if self.contact_stiffness is not None:
+            return self.contact_stiffness
+        return line_contact_stiffness(self.roller_length)
+
+    @property
+    def k_roller(self) -> float:
+        """K_n of a roller (inner and outer contact in series, equal K_c), N/m^(10/9)."""
+        return self.k_contact / 2.0 ** (10.0 / 9.0)
+
+    @property
+    def substeps(self) -> int:
+        """Integrator steps per output sample."""
+        return max(1, math.ceil(self.sample_period / self.integrator_step - 1e-9))
+
+    @property
+    def step(self) -> float:
+        """The RK4 step actually used (s), <= integrator_step."""
+        return self.sample_period / self.substeps
+
+    def roller_angles(self) -> np.ndarray:
+        """psi_j = -90 deg + 360 deg * j / Z (rad): roller 0 at bottom dead centre, counter-clockwise."""
+        j = np.arange(self.n_rollers, dtype=np.float64)
+        return -np.pi / 2.0 + 2.0 * np.pi * j / self.n_rollers
+
+    # -- validation and (de)serialisation -----------------------------------------------
+    def validate(self) -> None:
+        if isinstance(self.n_rollers, bool) or not isinstance(self.n_rollers, int | np.integer):
+            raise ConfigError(f"n_rollers must be an integer, got {self.n_rollers!r}")
+        if self.n_rollers < 3:
+            raise ConfigError(f"n_rollers must be >= 3 (got {self.n_rollers}): fewer rollers cannot carry a 2D load")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "n_rollers" or v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ConfigError(f"{f.name} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ConfigError(f"{f.name} must be finite, got {v!r}")
+        positive = ("pitch_diameter", "roller_diameter", "roller_length", "inner_mass", "outer_mass",
+                    "inner_stiffness", "integrator_step", "sample_period")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("inner_damping", "outer_damping", "clearance"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.contact_stiffness is not None and self.contact_stiffness <= 0:
+            raise ConfigError(f"contact_stiffness must be > 0, got {self.contact_stiffness!r}")
+        if self.roller_diameter >= self.pitch_diameter:
+            raise ConfigError("roller_diameter must be smaller than pitch_diameter")
+        if self.substeps > 1_000_000:
+            raise ConfigError("sample_period / integrator_step exceeds 1e6 steps per sample")
+
+    def replace(self, **changes: Any) -> BearingConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> BearingConfig:
+        if not isinstance(data, dict):
+            raise ConfigError(f"a bearing configuration must be a table/object, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown configuration key(s) {unknown}; valid keys: {sorted(known)}")
+        values = dict(data)
+        if "n_rollers" in values and isinstance(values["n_rollers"], float) and values["n_rollers"].is_integer():
+            values["n_rollers"] = int(values["n_rollers"])
+        return cls(**values)
+
+    @classmethod
+    def from_json(cls, text: str) -> BearingConfig:
+        try:
+            data = json.loads(text)
+        except (json.JSONDecodeError, TypeError) as exc:
+            raise ConfigError(f"bearing configuration is not valid JSON: {exc}") from exc
+        return cls.from_dict(data)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, **overrides: Any) -> BearingConfig:
+        """Load a TOML file: keys at top level or in a ``[bearing]`` table; ``overrides`` win."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError as exc:
+            raise ConfigError(f"configuration file not found: {path}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"malformed TOML in {path}: {exc}") from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"cannot read configuration file {path}: {exc}") from exc
+        if "bearing" in data:
+            extra = sorted(set(data) - {"bearing"})
+            if extra:
+                raise ConfigError(f"{path}: unexpected top-level key(s) {extra} beside [bearing]")
+            data = data["bearing"]
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        try:
+            return cls.from_dict(data)
+        except TypeError as exc:
+            raise ConfigError(f"{path}: {exc}") from exc

@@ -1,0 +1,236 @@
+"""Equations of motion of the 2D bearing and their compiled RK4 integrator.
+
+State vector (m, m/s): ``[x_ir, y_ir, vx_ir, vy_ir, x_or, y_or, vx_or, vy_or]``.
+
+    m_IR a_IR = -sum_j Q_j e_j - k_IR x_IR - c_IR v_IR
+    m_OR a_OR = +sum_j Q_j e_j - c_OR v_OR + F_ext
+    Q_j = K_n max(0, (x_IR - x_OR) . e_j - c_r)^(10/9)
+
+The external force is held constant over each output sample period (zero-order hold), so a
+trajectory split into blocks integrates to exactly the same numbers as one long run; that is what
+lets the live simulator node stream it block by block.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+from twin.config import BearingConfig
+from twin.errors import StabilityError
+
+STATE_SIZE = 8
+_EXP = 10.0 / 9.0
+
+
+# --- delta**(1/9) without libm -------------------------------------------------------------
+# The contact law needs delta**(10/9) for every loaded roller four times per RK4 step; libm's
+# exp(log(x)/9) dominated the kernel. x = m 2^e with m in [1, 2): x**(1/9) = m**(1/9) 2^q 2^(r/9)
+# for e = 9q + r; m**(1/9) is a degree-8 fit polished by one Newton step (max rel. error 4.4e-16
+# for x in [1e-12, 1e-3] m, tested against numpy).
+@intrinsic
+def _f2i(typingctx, x):
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _i2f(typingctx, x):
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+def _fit_ninth_root() -> tuple[float, ...]:
+    x = np.cos(np.pi * (np.arange(400) + 0.5) / 400) * 0.5 + 1.5
+    fit = np.polynomial.Polynomial.fit(x - 1.5, x ** (1.0 / 9.0), 8, domain=[-0.5, 0.5], window=[-0.5, 0.5])
+    return tuple(float(c) for c in fit.coef)
+
+
+_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = _fit_ninth_root()
+_TWO_R9 = np.array([2.0 ** (r / 9.0) for r in range(9)])
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def ninth_root(x):
+    """x**(1/9) for a positive normal float64."""
+    b = _f2i(x)
+    t = (b >> 52) + 3  # biased exponent + 3 = e + 1026 = e + 9 * 114, never negative
+    q = (t * 0x38E38E39) >> 33  # t // 9 (exact for t < 2**31)
+    r = t - 9 * q
+    m = _i2f((b & 0xFFFFFFFFFFFFF) | 0x3FF0000000000000)
+    u = m - 1.5
+    y = _C8
+    y = y * u + _C7
+    y = y * u + _C6
+    y = y * u + _C5
+    y = y * u + _C4
+    y = y * u + _C3
+    y = y * u + _C2
+    y = y * u + _C1
+    y = y * u + _C0
+    y2 = y * y
+    y4 = y2 * y2
+    y8 = y4 * y4
+    y = y - (y8 * y - m) / (9.0 * y8)
+    return y * _i2f((q - 114 + 1023) << 52) * _TWO_R9[r]
+
+
+def params_vector(cfg: BearingConfig) -> np.ndarray:
+    """Pack the scalar parameters the kernel needs (keeps the numba signature short)."""
+    return np.array(
+        [cfg.k_roller, cfg.clearance, cfg.inner_mass, cfg.outer_mass, cfg.inner_stiffness,
+         cfg.inner_damping, cfg.outer_damping],
+        dtype=np.float64,
+    )
+
+
+@nb.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _rhs(s0, s1, s2, s3, s4, s5, s6, s7, fx, fy, cs, sn, p):
+    kn, cr, m_i, m_o, k_i, c_i, c_o = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    dx = s0 - s4
+    dy = s1 - s5
+    sx = 0.0
+    sy = 0.0
+    for j in range(cs.shape[0]):
+        d = dx * cs[j] + dy * sn[j] - cr
+        if d > 0.0:
+            q = kn * d * ninth_root(d)
+            sx += q * cs[j]
+            sy += q * sn[j]
+    a0 = (-sx - k_i * s0 - c_i * s2) / m_i
+    a1 = (-sy - k_i * s1 - c_i * s3) / m_i
+    a2 = (sx - c_o * s6 + fx) / m_o
+    a3 = (sy - c_o * s7 + fy) / m_o
+    return s2, s3, a0, a1, s6, s7, a2, a3
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def integrate_kernel(state, f_ext, cs, sn, p, h, substeps, states_out):
+    """Advance ``state`` (in place) over ``len(f_ext)`` sample periods of ``substeps`` RK4 steps.
+
+    ``states_out[k]`` receives the state at the start of sample k. Returns the index of the first
+    sample whose state became non-finite, or -1.
+    """
+    s0, s1, s2, s3, s4, s5, s6, s7 = state[0], state[1], state[2], state[3], state[4], state[5], state[6], state[7]
+    half = 0.5 * h
+    sixth = h / 6.0
+    for k in range(f_ext.shape[0]):
+        states_out[k, 0] = s0
+        states_out[k, 1] = s1
+        states_out[k, 2] = s2
+        states_out[k, 3] = s3
+        states_out[k, 4] = s4
+        states_out[k, 5] = s5
+        states_out[k, 6] = s6
+        states_out[k, 7] = s7
+        if not (math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s4) and math.isfinite(s5)
+                and abs(s0 - s4) < 1.0 and abs(s1 - s5) < 1.0):
+            return k
+        fx = f_ext[k, 0]
+        fy = f_ext[k, 1]
+        for _ in range(substeps):
+            k10, k11, k12, k13, k14, k15, k16, k17 = _rhs(s0, s1, s2, s3, s4, s5, s6, s7, fx, fy, cs, sn, p)
+            k20, k21, k22, k23, k24, k25, k26, k27 = _rhs(
+                s0 + half * k10, s1 + half * k11, s2 + half * k12, s3 + half * k13,
+                s4 + half * k14, s5 + half * k15, s6 + half * k16, s7 + half * k17, fx, fy, cs, sn, p)
+            k30, k31, k32, k33, k34, k35, k36, k37 = _rhs(
+                s0 + half * k20, s1 + half * k21, s2 + half * k22, s3 + half * k23,
+                s4 + half * k24, s5 + half * k25, s6 + half * k26, s7 + half * k27, fx, fy, cs, sn, p)
+            k40, k41, k42, k43, k44, k45, k46, k47 = _rhs(
+                s0 + h * k30, s1 + h * k31, s2 + h * k32, s3 + h * k33,
+                s4 + h * k34, s5 + h * k35, s6 + h * k36, s7 + h * k37, fx, fy, cs, sn, p)
+            s0 += sixth * (k10 + 2.0 * k20 + 2.0 * k30 + k40)
+            s1 += sixth * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
+            s2 += sixth * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
+            s3 += sixth * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
+            s4 += sixth * (k14 + 2.0 * k24 + 2.0 * k34 + k44)
+            s5 += sixth * (k15 + 2.0 * k25 + 2.0 * k35 + k45)
+            s6 += sixth * (k16 + 2.0 * k26 + 2.0 * k36 + k46)
+            s7 += sixth * (k17 + 2.0 * k27 + 2.0 * k37 + k47)
+    state[0], state[1], state[2], state[3] = s0, s1, s2, s3
+    state[4], state[5], state[6], state[7] = s4, s5, s6, s7
+    return -1
+
+
+def roller_loads(ir_pos: np.ndarray, or_pos: np.ndarray, angles: np.ndarray, cfg: BearingConfig) -> np.ndarray:
+    """Q_j (N) for states of shape (..., 2); vectorised over any leading axes."""
+    e = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (Z, 2)
+    rel = np.asarray(ir_pos) - np.asarray(or_pos)
+    delta = rel @ e.T - cfg.clearance  # (..., Z)
+    return cfg.k_roller * np.where(delta > 0.0, np.abs(delta), 0.0) ** _EXP
+
+
+def rhs_numpy(state: np.ndarray, f_ext: np.ndarray, cfg: BearingConfig) -> np.ndarray:
+    """The same right-hand side in plain numpy: the independent reference for tests and scipy."""
+    s = np.asarray(state, dtype=np.float64)
+    ang = cfg.roller_angles()
+    e = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    q = roller_loads(s[0:2], s[4:6], ang, cfg)
+    fq = q @ e
+    a_ir = (-fq - cfg.inner_stiffness * s[0:2] - cfg.inner_damping * s[2:4]) / cfg.inner_mass
+    a_or = (fq - cfg.outer_damping * s[6:8] + f_ext) / cfg.outer_mass
+    return np.concatenate([s[2:4], a_ir, s[6:8], a_or])
+
+
+def jacobian(state: np.ndarray, cfg: BearingConfig) -> np.ndarray:
+    """Analytic 8x8 Jacobian of the right-hand side (contact stiffness linearised at ``state``)."""
+    ang = cfg.roller_angles()
+    e = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    delta = (state[0:2] - state[4:6]) @ e.T - cfg.clearance
+    kt = np.where(delta > 0, _EXP * cfg.k_roller * np.abs(delta) ** (1.0 / 9.0), 0.0)
+    kc = (e * kt[:, None]).T @ e  # dF/d(x_ir - x_or), 2x2
+    eye = np.eye(2)
+    jac = np.zeros((8, 8))
+    jac[0:2, 2:4] = eye
+    jac[4:6, 6:8] = eye
+    jac[2:4, 0:2] = (-kc - cfg.inner_stiffness * eye) / cfg.inner_mass
+    jac[2:4, 4:6] = kc / cfg.inner_mass
+    jac[2:4, 2:4] = -cfg.inner_damping * eye / cfg.inner_mass
+    jac[6:8, 0:2] = kc / cfg.outer_mass
+    jac[6:8, 4:6] = -kc / cfg.outer_mass
+    jac[6:8, 6:8] = -cfg.outer_damping * eye / cfg.outer_mass
+    return jac
+
+
+def rk4_amplification(z: np.ndarray) -> np.ndarray:
+    """|R(z)| of classic RK4, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24."""
+    return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+
+
+def check_stability(cfg: BearingConfig, max_load: float) -> None:
+    """Raise :class:`StabilityError` if the RK4 step is outside the stability region.
+
+    The system is linearised at the quasi-static equilibrium under the largest load the run will
+    see (stiffest contact) and at rest (no contact); every eigenvalue times the step must lie
+    inside RK4's stability region, with a 2 % margin.
+    """
+    from twin.static import static_solution  # local import: static depends on this module's law
+
+    states = [np.zeros(STATE_SIZE)]
+    if max_load > 0:
+        sol = static_solution(cfg, max_load)
+        s = np.zeros(STATE_SIZE)
+        s[0:2] = sol.ir_pos
+        s[4:6] = sol.or_pos
+        states.append(s)
+    h = cfg.step
+    for s in states:
+        lam = np.linalg.eigvals(jacobian(s, cfg))
+        amp = rk4_amplification(h * lam)
+        if np.any(amp > 1.0 + 1e-12) or np.any(np.abs(h * lam) > 2.70):
+            worst = lam[np.argmax(np.abs(lam))]
+            limit = 2.78 / np.abs(worst)
+            raise StabilityError(
+                f"integrator step {h:.3g} s is unstable for this bearing: the fastest mode "
+                f"(eigenvalue {worst:.3g} 1/s) needs a step below about {limit:.3g} s for RK4; "
+                f"reduce integrator_step"
+            )

@@ -1,0 +1,114 @@
+"""External load profiles: the force on the outer ring for each sample, in N.
+
+A positive load F means the force (0, -F) (downwards), so the rollers near the top carry it.
+Profiles are functions of the sample index so the live simulator can evaluate them block by
+block, forever (``repeat=True`` wraps the index).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from twin.errors import TwinError
+
+PROFILES = ("paper", "step", "ramp", "sine")
+PAPER_SAMPLES = 7500
+
+
+@dataclass(frozen=True)
+class LoadProfile:
+    """A vertical load history.
+
+    * ``paper``: F0 from sample 0 (the bearing starts at rest, unloaded), 2 F0 on samples
+      2500-4999, F0 again from 5000 (7500 samples).
+    * ``step``: 0 for the first 10 % of the period, then F0.
+    * ``ramp``: linear from 0 at sample 0 to F0 at the end of the period.
+    * ``sine``: F0 (1 + amplitude sin(2 pi frequency t)).
+    """
+
+    kind: str = "paper"
+    load: float = 13000.0  # F0, N
+    period: int = PAPER_SAMPLES  # samples after which the profile ends or repeats
+    frequency: float = 100.0  # Hz, sine only
+    amplitude: float = 0.25  # relative, sine only
+    repeat: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in PROFILES:
+            raise TwinError(f"unknown load profile {self.kind!r}; choose one of {', '.join(PROFILES)}")
+        check_load(self.load)
+        if self.period < 1:
+            raise TwinError(f"profile period must be >= 1 sample, got {self.period}")
+        if not (math.isfinite(self.frequency) and self.frequency >= 0):
+            raise TwinError(f"sine frequency must be finite and >= 0, got {self.frequency}")
+        if not (math.isfinite(self.amplitude) and 0 <= self.amplitude <= 1):
+            raise TwinError(f"sine amplitude must be in [0, 1], got {self.amplitude}")
+
+    def vertical(self, k: np.ndarray, sample_period: float) -> np.ndarray:
+        """Load magnitude F(k) (N, positive = downward force) at sample indices ``k``."""
+        k = np.asarray(k)
+        kk = k % self.period if self.repeat else k
+        f0 = self.load
+        if self.kind == "paper":
+            scale = self.period / PAPER_SAMPLES
+            return np.where((kk >= 2500 * scale) & (kk < 5000 * scale), 2 * f0, f0).astype(np.float64)
+        if self.kind == "step":
+            return np.where(kk >= self.period // 10, f0, 0.0)
+        if self.kind == "ramp":
+            return f0 * np.clip(kk / max(self.period - 1, 1), 0.0, 1.0)
+        t = k * sample_period
+        return f0 * (1.0 + self.amplitude * np.sin(2 * np.pi * self.frequency * t))
+
+    def max_load(self) -> float:
+        return self.load * {"paper": 2.0, "sine": 1.0 + self.amplitude}.get(self.kind, 1.0)
+
+    def forces(self, start: int, n: int, sample_period: float) -> np.ndarray:
+        """External force vectors (n, 2) for samples start .. start + n - 1."""
+        f = np.zeros((n, 2))
+        f[:, 1] = -self.vertical(np.arange(start, start + n), sample_period)
+        return f
+
+
+def check_load(load: float) -> float:
+    if not isinstance(load, int | float) or isinstance(load, bool) or not math.isfinite(load):
+        raise TwinError(f"load must be a finite number of newtons, got {load!r}")
+    if load < 0:
+        raise TwinError(f"load must be >= 0 N (a positive load pushes the outer ring down), got {load}")
+    return float(load)
+
+
+def read_force_csv(path: str | Path) -> np.ndarray:
+    """Per-sample outer-ring force from a CSV with header ``fx,fy`` (N), one row per sample."""
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError as exc:
+        raise TwinError(f"force CSV not found: {path}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TwinError(f"cannot read force CSV {path}: {exc}") from exc
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if not rows:
+        raise TwinError(f"{path}: empty force CSV (expected header 'fx,fy')")
+    header = [c.strip().lower() for c in rows[0]]
+    if header != ["fx", "fy"]:
+        raise TwinError(f"{path}: header must be 'fx,fy', got {','.join(rows[0])!r}")
+    if len(rows) < 2:
+        raise TwinError(f"{path}: no data rows after the header")
+    out = np.empty((len(rows) - 1, 2))
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != 2:
+            raise TwinError(f"{path}:{i}: expected 2 columns (fx,fy), got {len(r)}")
+        try:
+            out[i - 2] = [float(r[0]), float(r[1])]
+        except ValueError as exc:
+            raise TwinError(f"{path}:{i}: not a number: {exc}") from exc
+    if not np.all(np.isfinite(out)):
+        bad = int(np.argmax(~np.all(np.isfinite(out), axis=1))) + 2
+        raise TwinError(f"{path}:{bad}: NaN or inf force")
+    return out

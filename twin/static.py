@@ -1,0 +1,66 @@
+"""Quasi-static load distribution: the bearing at rest under a constant load (scipy root finding).
+
+It is the steady state the dynamic simulation must settle to, and the reference its tests use
+(Stribeck's Z * Q_max / F = 4.08 for line contacts without clearance).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import root
+
+from twin.config import BearingConfig
+from twin.dynamics import roller_loads
+from twin.errors import TwinError
+
+
+@dataclass(frozen=True)
+class StaticSolution:
+    load: np.ndarray  # external force on the outer ring (N), (2,)
+    rel_disp: np.ndarray  # x_IR - x_OR (m), (2,)
+    ir_pos: np.ndarray  # (m)
+    or_pos: np.ndarray  # (m)
+    roller_angles: np.ndarray  # (rad)
+    roller_loads: np.ndarray  # Q_j (N)
+
+    @property
+    def stribeck_number(self) -> float:
+        """Z * Q_max / |F|."""
+        return float(len(self.roller_loads) * self.roller_loads.max() / np.linalg.norm(self.load))
+
+
+def static_solution(cfg: BearingConfig, load: float | np.ndarray) -> StaticSolution:
+    """Equilibrium under ``load``: a scalar F means the force (0, -F) on the outer ring."""
+    f = np.array([0.0, -float(load)]) if np.ndim(load) == 0 else np.asarray(load, dtype=np.float64)
+    if f.shape != (2,) or not np.all(np.isfinite(f)):
+        raise TwinError(f"static load must be a finite scalar or 2-vector, got {load!r}")
+    ang = cfg.roller_angles()
+    e = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    target = -f  # rollers push the outer ring with sum Q_j e_j = -F_ext
+    fmag = float(np.linalg.norm(f))
+    if fmag == 0.0:
+        d = np.zeros(2)
+    else:
+        scale = (fmag / (cfg.n_rollers * cfg.k_roller / 4)) ** 0.9 + cfg.clearance
+        guess = target / fmag * scale
+
+        def resid(d: np.ndarray) -> np.ndarray:
+            return (roller_loads(d, np.zeros(2), ang, cfg) @ e - target) / fmag
+
+        def jac(d: np.ndarray) -> np.ndarray:
+            delta = e @ d - cfg.clearance
+            kt = np.where(delta > 0, (10 / 9) * cfg.k_roller * np.abs(delta) ** (1 / 9), 0.0)
+            return (e * kt[:, None]).T @ e / fmag
+
+        sol = root(resid, guess, jac=jac, method="hybr", options={"xtol": 1e-14})
+        if not sol.success or np.max(np.abs(resid(sol.x))) > 1e-9:
+            sol = root(resid, guess * 1.5, jac=jac, method="lm", options={"xtol": 1e-15, "ftol": 1e-15})
+        if np.max(np.abs(resid(sol.x))) > 1e-8:
+            raise TwinError(f"static equilibrium did not converge for load {f} N: {sol.message}")
+        d = sol.x
+    # the outer ring has no spring, so the rollers carry all of F; the inner ring spring balances it
+    q = roller_loads(d, np.zeros(2), ang, cfg)
+    ir = -(q @ e) / cfg.inner_stiffness
+    return StaticSolution(load=f, rel_disp=d, ir_pos=ir, or_pos=ir - d, roller_angles=ang, roller_loads=q)
