@@ -88,8 +88,9 @@ class Simulator:
         bad = integrate_kernel(self.state, np.ascontiguousarray(f), self._cos, self._sin, self._params,
                                self.cfg.step, self.cfg.substeps, states)
         if bad >= 0:
+            k = self.sample + bad
             raise StabilityError(
-                f"simulation diverged at sample {self.sample + bad} (t = {(self.sample + bad) * self.cfg.sample_period:.6g} s):"
+                f"simulation diverged at sample {k} (t = {k * self.cfg.sample_period:.6g} s):"
                 " the state became non-finite or the rings separated by more than 1 m; reduce integrator_step"
             )
         t = (self.sample + np.arange(len(f))) * self.cfg.sample_period
