@@ -169,18 +169,6 @@ def roller_loads(ir_pos: np.ndarray, or_pos: np.ndarray, angles: np.ndarray, cfg
     return cfg.k_roller * np.where(delta > 0.0, np.abs(delta), 0.0) ** _EXP
 
 
-def rhs_numpy(state: np.ndarray, f_ext: np.ndarray, cfg: BearingConfig) -> np.ndarray:
-    """The same right-hand side in plain numpy: the independent reference for tests and scipy."""
-    s = np.asarray(state, dtype=np.float64)
-    ang = cfg.roller_angles()
-    e = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-    q = roller_loads(s[0:2], s[4:6], ang, cfg)
-    fq = q @ e
-    a_ir = (-fq - cfg.inner_stiffness * s[0:2] - cfg.inner_damping * s[2:4]) / cfg.inner_mass
-    a_or = (fq - cfg.outer_damping * s[6:8] + f_ext) / cfg.outer_mass
-    return np.concatenate([s[2:4], a_ir, s[6:8], a_or])
-
-
 def jacobian(state: np.ndarray, cfg: BearingConfig) -> np.ndarray:
     """Analytic 8x8 Jacobian of the right-hand side (contact stiffness linearised at ``state``)."""
     ang = cfg.roller_angles()
