@@ -47,3 +47,11 @@ def test_zero_load_and_bad_load():
     assert np.all(sol.roller_loads == 0)
     with pytest.raises(ValueError, match="finite"):
         static_solution(BearingConfig(), float("nan"))
+
+
+def test_example_config_file_is_the_default_bearing():
+    from pathlib import Path
+
+    cfg = BearingConfig.from_toml(Path(__file__).parent.parent / "examples" / "n209.toml")
+    assert cfg == BearingConfig()
+    assert BearingConfig.from_json(cfg.to_json()) == cfg
