@@ -21,7 +21,8 @@ EXPECTED = {
 
 def test_simulate_writes_exactly_the_documented_arrays(tmp_path):
     out = tmp_path / "traj.npz"
-    assert main(["simulate", "--rollers", "13", "--load", "7000", "--samples", "400", "--out", str(out), "--quiet"]) == 0
+    argv = ["simulate", "--rollers", "13", "--load", "7000", "--samples", "400", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
     with np.load(out) as z:
         assert {k: z[k].shape for k in z.files} == EXPECTED
         cfg = json.loads(str(z["config"]))
