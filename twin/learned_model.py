@@ -1,0 +1,309 @@
+"""The learned bearing model around the graph network, and the public inference API.
+
+:class:`LearnedBearingModel` normalises graph features (statistics stored in the checkpoint), runs
+:class:`~twin.graph_network.EncodeProcessDecode` and turns its outputs into forces in N:
+
+* ``decoder="mlp"`` (the paper): a free 2D contact force per edge and a free 2D net force per node.
+* ``decoder="power"`` (improved): the contact force of an edge is a non-negative normal load along
+  the contact normal, ``Q = Q_s exp(h) max(s, 0)^p`` with ``s`` the edge's overlap feature, ``h`` the
+  edge decoder output (a log-space correction) and ``p`` a learned exponent, so there is no force
+  without overlap and loads extrapolate as a power law instead of an MLP's flat tail. A ring's net
+  force is the sum of its incoming contact forces plus a learned ground term (linear in the node
+  features plus the node decoder) plus the external force, so load steps show up in the ring forces.
+
+Both enforce Newton's third law by averaging each edge with its reverse (the two directions of a
+pair give opposite forces). :class:`BearingEstimator` is the stable API the live inference node uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from twin.checkpoint import load_checkpoint, save_checkpoint
+from twin.config import BearingConfig
+from twin.errors import ConfigError, TwinError
+from twin.graph import EDGE_FEATURES, FEATURE_SETS, NODE_FEATURES, GraphBatch, Topology, build_graph
+from twin.graph_network import EncodeProcessDecode, GNNConfig
+
+FORMAT = "bearing-twin-gnn-v1"
+DECODERS = ("mlp", "power")
+DEFAULT_MODEL = Path(__file__).parent / "models" / "default"
+#: BearingConfig fields a model may be used with at any value (the graph is built per Z)
+FREE_FIELDS = ("n_rollers", "integrator_step", "sample_period")
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Architecture hyper-parameters (everything needed to rebuild the network)."""
+
+    feature_set: str = "improved"
+    decoder: str = "power"
+    latent: int = 64
+    hidden: int = 64
+    mlp_layers: int = 2
+    blocks: int = 2
+
+    def __post_init__(self) -> None:
+        if self.feature_set not in FEATURE_SETS:
+            raise TwinError(f"unknown feature set {self.feature_set!r}; choose one of {', '.join(FEATURE_SETS)}")
+        if self.decoder not in DECODERS:
+            raise TwinError(f"unknown decoder {self.decoder!r}; choose one of {', '.join(DECODERS)}")
+        if self.decoder == "power" and self.feature_set != "improved":
+            raise TwinError("the power decoder needs the improved feature set (its gate is the edge overlap)")
+        for name in ("latent", "hidden", "mlp_layers", "blocks"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise TwinError(f"{name} must be a positive integer, got {v!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelSpec:
+        known = {f.name for f in fields(cls)}
+        if not isinstance(d, dict) or set(d) - known:
+            raise TwinError(f"bad model spec {d!r}; keys must be among {sorted(known)}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """Feature and target scales (SI), measured on the training data and stored with the weights.
+
+    Vector quantities use zero mean and one isotropic scale per group (x and y share it), so a
+    purely vertical training load does not make the x scale degenerate.
+    """
+
+    node_mean: tuple[float, ...]
+    node_std: tuple[float, ...]
+    edge_mean: tuple[float, ...]
+    edge_std: tuple[float, ...]
+    #: N, RMS of a contact force component (mlp decoder target scale)
+    edge_force_scale: float
+    #: N, mean load of a loaded contact (power decoder prefactor Q_s)
+    load_scale: float
+    #: N, net-force scale per node type (roller: load_scale, since its truth is zero; rings: RMS)
+    node_force_scale: tuple[float, float, float]
+    #: N, RMS ground force (spring + damper) per node type
+    ground_scale: tuple[float, float, float]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Normalization:
+        try:
+            vals = {f.name: d[f.name] for f in fields(cls)}
+            out = cls(**{k: tuple(float(x) for x in v) if isinstance(v, list) else float(v) for k, v in vals.items()})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise TwinError(f"bad normalisation statistics in model file: {exc}") from exc
+        flat = [*out.node_std, *out.edge_std, out.edge_force_scale, out.load_scale, *out.node_force_scale,
+                *out.ground_scale]
+        if not all(math.isfinite(v) and v > 0 for v in flat):
+            raise TwinError("bad normalisation statistics in model file: scales must be finite and > 0")
+        return out
+
+
+def _rms(x: torch.Tensor, floor: float) -> float:
+    v = float(torch.sqrt(torch.mean(x.double() ** 2))) if x.numel() else 0.0
+    return v if v > floor else floor
+
+
+def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor]]) -> Normalization:
+    """Statistics pooled over representative training graphs (any mix of Z) and their targets:
+    ``samples`` holds (graphs, edge forces (B, E, 2), node forces (B, N, 2)) per roller count."""
+    rings, edges, loads, node_f, ground_f, edge_f = [], [], [], {t: [] for t in range(3)}, {t: [] for t in range(3)}, []
+    for g, ef, nf in samples:
+        topo = g.topo
+        rings.append(g.nodes[:, topo.n_rollers:, :].reshape(-1, NODE_FEATURES))
+        edges.append(g.edges.reshape(-1, g.edges.shape[-1]))
+        q = (ef * g.normals).sum(-1)
+        loads.append(q[q > 0])
+        edge_f.append(ef.reshape(-1, 2))
+        ground = nf - _incoming(topo, ef)
+        ground[:, topo.outer] -= g.f_ext
+        nt = torch.as_tensor(topo.node_type)
+        for t in range(3):
+            node_f[t].append(nf[:, nt == t].reshape(-1, 2))
+            ground_f[t].append(ground[:, nt == t].reshape(-1, 2))
+    r, e, q = torch.cat(rings), torch.cat(edges), torch.cat(loads)
+    node_std = [1.0] * NODE_FEATURES
+    for lo, floor in ((0, 1e-9), (2, 1e-9), (4, 1e-6)):
+        s = _rms(r[:, lo:lo + 2], floor)
+        node_std[lo:lo + 2] = [s, s]
+    if e.shape[-1] == 3:  # paper: vector (isotropic, zero mean) + length
+        vs = _rms(e[:, 0:2], 1e-12)
+        edge_mean, edge_std = [0.0, 0.0, float(e[:, 2].mean())], [vs, vs, max(float(e[:, 2].std()), 1e-12)]
+    else:  # improved: overlap / OVERLAP_SCALE is O(1) already; scale it to unit RMS
+        s = _rms(e[:, 0], 1e-6)
+        edge_mean, edge_std = [0.0, 0.0], [s, s]
+    load_scale = float(q.mean()) if q.numel() else 1.0
+    nfs = [load_scale] + [_rms(torch.cat(node_f[t]), 1e-3) for t in (1, 2)]
+    gs = [load_scale] + [_rms(torch.cat(ground_f[t]), 1e-3) for t in (1, 2)]
+    return Normalization((0.0,) * NODE_FEATURES, tuple(node_std), tuple(edge_mean), tuple(edge_std),
+                         _rms(torch.cat(edge_f), 1e-3), load_scale, (nfs[0], nfs[1], nfs[2]), (gs[0], gs[1], gs[2]))
+
+
+def _incoming(topo: Topology, edge_force: torch.Tensor) -> torch.Tensor:
+    """Sum of the forces on each node from its incoming edges, (B, N, 2)."""
+    out = edge_force.new_zeros(edge_force.shape[0], topo.n_nodes, 2)
+    return out.index_add_(1, torch.as_tensor(topo.receivers), edge_force)
+
+
+@dataclass
+class ModelOutput:
+    edge_forces: torch.Tensor  # (B, E, 2) N, force of sender on receiver
+    node_forces: torch.Tensor  # (B, N, 2) N, net force
+    #: (B, E) N, normal load of each contact (power decoder) or the normal component (mlp)
+    edge_loads: torch.Tensor
+    #: (B, E) natural log of the normal load where the overlap is positive (power decoder), else None
+    log_loads: torch.Tensor | None
+
+
+class LearnedBearingModel(nn.Module):
+    def __init__(self, spec: ModelSpec, norm: Normalization):
+        super().__init__()
+        self.spec, self.norm = spec, norm
+        power = spec.decoder == "power"
+        self.gnn = EncodeProcessDecode(GNNConfig(
+            node_in=NODE_FEATURES, edge_in=EDGE_FEATURES[spec.feature_set], latent=spec.latent, hidden=spec.hidden,
+            mlp_layers=spec.mlp_layers, blocks=spec.blocks, edge_out=1 if power else 2, node_out=2))
+        if power:
+            self.exponent = nn.Parameter(torch.tensor(1.0))
+            self.ground = nn.Linear(NODE_FEATURES, 2)
+        f64 = torch.float64
+        self.register_buffer("node_mean", torch.tensor(norm.node_mean, dtype=f64), persistent=False)
+        self.register_buffer("node_std", torch.tensor(norm.node_std, dtype=f64), persistent=False)
+        self.register_buffer("edge_mean", torch.tensor(norm.edge_mean, dtype=f64), persistent=False)
+        self.register_buffer("edge_std", torch.tensor(norm.edge_std, dtype=f64), persistent=False)
+        self.register_buffer("node_force_scale", torch.tensor(norm.node_force_scale), persistent=False)
+        self.register_buffer("ground_scale", torch.tensor(norm.ground_scale), persistent=False)
+
+    def forward(self, g: GraphBatch) -> ModelOutput:
+        topo = g.topo
+        senders = torch.as_tensor(topo.senders)
+        receivers = torch.as_tensor(topo.receivers)
+        reverse = torch.as_tensor(topo.reverse)
+        node_type = torch.as_tensor(topo.node_type)
+        x = ((g.nodes - self.node_mean) / self.node_std).float()
+        e = ((g.edges - self.edge_mean) / self.edge_std).float()
+        edge_out, node_out, _ = self.gnn(x, e, senders, receivers)
+        normals = g.normals.float()
+        if self.spec.decoder == "mlp":
+            f = edge_out * self.norm.edge_force_scale
+            f = 0.5 * (f - f[:, reverse])  # third law: f(s->r) = -f(r->s)
+            node_forces = node_out * self.node_force_scale[node_type][:, None]
+            return ModelOutput(f, node_forces, (f * normals).sum(-1), None)
+        s = g.overlap.float()
+        loaded = s > 0
+        log_s = torch.log(torch.where(loaded, s, torch.ones_like(s)))
+        log_q = math.log(self.norm.load_scale) + edge_out[..., 0] + self.exponent * log_s
+        q = torch.where(loaded, torch.exp(log_q), torch.zeros_like(log_q))
+        q = 0.5 * (q + q[:, reverse])  # both directions of a pair carry the same normal load
+        log_loads = torch.log(torch.where(loaded, q, torch.ones_like(q)))
+        f = q[..., None] * normals
+        ring = (node_type > 0).float()[:, None]
+        ground = (self.ground(x) + node_out) * self.ground_scale[node_type][:, None] * ring
+        node_forces = _incoming(topo, f) + ground
+        node_forces[:, topo.outer] = node_forces[:, topo.outer] + g.f_ext.float()
+        return ModelOutput(f, node_forces, q, log_loads)
+
+
+@dataclass
+class Prediction:
+    """Estimated loads for n samples of a Z-roller bearing (N)."""
+
+    roller_loads: np.ndarray  # (n, Z)
+    contact_forces: np.ndarray  # (n, Z, 2) force of roller j on the outer ring
+    ir_force: np.ndarray  # (n, 2) net force on the inner ring
+    or_force: np.ndarray  # (n, 2) net force on the outer ring
+
+
+def roller_outputs(topo: Topology, out: ModelOutput, normals: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Per-roller contact force on the outer ring and load from the two contacts of each roller."""
+    z = topo.n_rollers
+    f = out.edge_forces
+    contact = 0.5 * (f[:, 2 * z:3 * z] - f[:, 0:z])  # roller->outer, minus roller->inner
+    loads = (contact * normals[2 * z:3 * z].to(contact.dtype)).sum(-1)
+    return contact, loads, out.node_forces[:, topo.inner], out.node_forces[:, topo.outer]
+
+
+def save_model(model: LearnedBearingModel, directory: str | Path, base_config: BearingConfig,
+               card: dict[str, Any]) -> Path:
+    meta = {"format": FORMAT, "spec": asdict(model.spec), "normalization": asdict(model.norm),
+            "base_config": base_config.to_dict(), "card": card}
+    return save_checkpoint(directory, model.state_dict(), meta, stem="model")
+
+
+def load_model(path: str | Path) -> tuple[LearnedBearingModel, dict[str, Any]]:
+    tensors, meta = load_checkpoint(path, stem="model")
+    if meta.get("format") != FORMAT:
+        raise TwinError(f"{path}: not a {FORMAT} model file (format {meta.get('format')!r})")
+    try:
+        spec = ModelSpec.from_dict(meta["spec"])
+        norm = Normalization.from_dict(meta["normalization"])
+        BearingConfig.from_dict(meta["base_config"])
+    except KeyError as exc:
+        raise TwinError(f"{path}: model file lacks {exc}") from exc
+    model = LearnedBearingModel(spec, norm)
+    try:
+        model.load_state_dict(tensors, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise TwinError(f"{path}: weights do not match the architecture in model.json: {first}") from exc
+    model.eval()
+    return model, meta
+
+
+class BearingEstimator:
+    """Load a trained model once and estimate roller loads and ring forces from ring states.
+
+    ``BearingEstimator.load("default")`` loads the model shipped in ``twin/models/default``.
+    """
+
+    def __init__(self, model: LearnedBearingModel, meta: dict[str, Any]):
+        self.model = model
+        self.meta = meta
+        self.base_config = BearingConfig.from_dict(meta["base_config"])
+        self.card: dict[str, Any] = dict(meta.get("card", {}))
+        self.model_id: str = f"gnn-{model.spec.feature_set}-v1-{meta.get('weights_sha256', '0' * 8)[:8]}"
+
+    @classmethod
+    def load(cls, source: str | Path = "default") -> BearingEstimator:
+        path = DEFAULT_MODEL if str(source) == "default" else Path(source)
+        model, meta = load_model(path)
+        return cls(model, meta)
+
+    def check_config(self, cfg: BearingConfig) -> None:
+        """TwinError when ``cfg`` differs from the training bearing in anything but Z and time steps."""
+        if not isinstance(cfg, BearingConfig):
+            raise TwinError(f"cfg must be a BearingConfig, got {type(cfg).__name__}")
+        base = self.base_config
+        bad = []
+        for f in fields(BearingConfig):
+            if f.name in FREE_FIELDS:
+                continue
+            a, b = getattr(cfg, f.name), getattr(base, f.name)
+            if (a is None) != (b is None) or (a is not None and not math.isclose(a, b, rel_tol=1e-9, abs_tol=0.0)):
+                bad.append(f"{f.name}={a!r} (model: {b!r})")
+        if bad:
+            raise ConfigError(f"model {self.model_id} was trained for another bearing: " + ", ".join(bad))
+
+    def predict(self, cfg: BearingConfig, ir_pos: np.ndarray, ir_vel: np.ndarray, or_pos: np.ndarray,
+                or_vel: np.ndarray, f_ext: np.ndarray, batch_size: int = 8192) -> Prediction:
+        """Loads for n samples; states are (n, 2) arrays in m, m/s and N; one graph batch per chunk."""
+        self.check_config(cfg)
+        g = build_graph(cfg, ir_pos, ir_vel, or_pos, or_vel, f_ext, self.model.spec.feature_set)
+        n = len(g)
+        parts: list[tuple[torch.Tensor, ...]] = []
+        with torch.inference_mode():
+            for lo in range(0, n, batch_size):
+                sub = GraphBatch(g.topo, g.nodes[lo:lo + batch_size], g.edges[lo:lo + batch_size],
+                                 g.overlap[lo:lo + batch_size], g.normals, g.f_ext[lo:lo + batch_size])
+                parts.append(roller_outputs(g.topo, self.model(sub), g.normals))
+        if not parts:
+            z = cfg.n_rollers
+            return Prediction(np.zeros((0, z)), np.zeros((0, z, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+        contact, loads, fi, fo = (torch.cat(p).double().numpy() for p in zip(*parts, strict=True))
+        return Prediction(roller_loads=loads, contact_forces=contact, ir_force=fi, or_force=fo)

@@ -1,0 +1,377 @@
+"""Training the learned bearing model: data loading, augmentation, loss, loop, checkpoint/resume.
+
+Training samples are single time steps (ring states -> contact and net forces), drawn at random
+from the training split of a ``twin dataset`` directory (train Z = 13, 14, 16) plus an optional
+augmentation of the same roller counts only (Z = 15, 12, 18 stay unseen): extra simulated
+trajectories with random load levels and directions, and static states with the outer ring at the
+origin and the inner ring displaced (the displacement-sweep regime), whose truth comes from the
+physics contact law (:func:`twin.simulator.observe`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from twin.checkpoint import load_checkpoint, optimizer_tensors, restore_optimizer, save_checkpoint
+from twin.config import BearingConfig
+from twin.dataset import TRAIN_ROLLERS, read_manifest, select
+from twin.dynamics import STATE_SIZE
+from twin.errors import TwinError
+from twin.graph import build_graph, edge_targets, node_targets
+from twin.learned_model import LearnedBearingModel, ModelOutput, ModelSpec, fit_normalization, save_model
+from twin.profiles import LoadProfile
+from twin.simulator import observe, simulate
+from twin.trajectory import ARRAY_KEYS, load_state_arrays
+
+SAMPLE_KEYS = ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext", "contact_forces", "ir_force", "or_force")
+
+
+@dataclass(frozen=True)
+class AugmentSpec:
+    """Extra training data, for the training roller counts only."""
+
+    #: simulated trajectories per training Z, random profile, load F0 and direction
+    trajectories: int = 0
+    samples: int = 2500
+    #: largest F0 (N); the paper profile doubles it
+    max_load: float = 35000.0
+    #: static states per training Z: outer ring at the origin, inner ring displaced, at rest
+    static_states: int = 0
+    #: largest inner-ring displacement of the static states (m)
+    static_range: float = 1.0e-4
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    #: squared log error of loaded contacts (power decoder): the relative error of every loaded roller
+    log_load: float = 1.0
+    #: squared edge force error / load scale (mlp decoder: class-balanced loaded/unloaded)
+    edge: float = 1.0
+    #: squared net force error per node / its scale
+    node: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every hyper-parameter of a run (written to RUN_DIR/config.json)."""
+
+    data: str
+    out: str
+    model: ModelSpec = field(default_factory=ModelSpec)
+    augment: AugmentSpec = field(default_factory=AugmentSpec)
+    loss: LossWeights = field(default_factory=LossWeights)
+    steps: int = 20000
+    batch_size: int = 64
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    seed: int = 0
+    threads: int = 2
+    #: F0 values (N) of the training-Z trajectories held out for validation
+    val_loads: tuple[float, ...] = (11000.0,)
+    val_every: int = 1000
+    val_samples: int = 3000
+    checkpoint_every: int = 1000
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise TwinError(f"unknown training config key(s) {unknown}")
+        d = dict(d)
+        try:
+            d["model"] = ModelSpec.from_dict(d.get("model", {}))
+            d["augment"] = AugmentSpec(**d.get("augment", {}))
+            d["loss"] = LossWeights(**d.get("loss", {}))
+            d["val_loads"] = tuple(float(v) for v in d.get("val_loads", (11000.0,)))
+            return cls(**d)
+        except TypeError as exc:
+            raise TwinError(f"bad training config: {exc}") from exc
+
+
+@dataclass
+class SampleSet:
+    """Single-step samples of one bearing (float64 arrays, SI), see :data:`SAMPLE_KEYS`."""
+
+    cfg: BearingConfig
+    arrays: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.arrays["ir_pos"])
+
+    def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        return {k: v[idx] for k, v in self.arrays.items()}
+
+
+def merge(sets: list[SampleSet]) -> dict[int, SampleSet]:
+    """Concatenate sample sets per roller count."""
+    by_z: dict[int, list[SampleSet]] = {}
+    for s in sets:
+        by_z.setdefault(s.cfg.n_rollers, []).append(s)
+    out = {}
+    for z, group in sorted(by_z.items()):
+        out[z] = SampleSet(group[0].cfg, {k: np.concatenate([s.arrays[k] for s in group]) for k in SAMPLE_KEYS})
+    return out
+
+
+def load_trajectory_samples(path: Path) -> SampleSet:
+    arrays, cfg = load_state_arrays(path, require=ARRAY_KEYS)
+    return SampleSet(cfg, {k: arrays[k] for k in SAMPLE_KEYS})
+
+
+def load_training_data(data: str | Path, val_loads: tuple[float, ...]) -> tuple[list[SampleSet], list[SampleSet],
+                                                                               dict[str, Any]]:
+    """Train and validation trajectories of the manifest's train split (Z = 13, 14, 16)."""
+    manifest = read_manifest(data)
+    entries = select(manifest, "train")
+    if not entries:
+        raise TwinError(f"{data}: the manifest has no 'train' trajectories")
+    train, val, used = [], [], {"train": [], "val": []}
+    for e in entries:
+        s = load_trajectory_samples(Path(data) / e["file"])
+        is_val = any(math.isclose(e["load"], v) for v in val_loads)
+        (val if is_val else train).append(s)
+        used["val" if is_val else "train"].append(e["file"])
+    if not train:
+        raise TwinError("every training trajectory is held out for validation; change --val-loads")
+    return train, val, used
+
+
+def make_augmentation(base: BearingConfig, spec: AugmentSpec, rollers: tuple[int, ...] = TRAIN_ROLLERS
+                      ) -> list[SampleSet]:
+    """Deterministic extra samples for the given roller counts (simulated and static states)."""
+    rng = np.random.default_rng(spec.seed)
+    out = []
+    for z in rollers:
+        cfg = base.replace(n_rollers=z)
+        for _ in range(spec.trajectories):
+            kind = str(rng.choice(["paper", "step", "ramp", "sine"]))
+            f0 = float(rng.uniform(0.05, 1.0) * spec.max_load)
+            prof = LoadProfile(kind, f0, period=spec.samples, frequency=float(rng.uniform(50, 500)))
+            f = prof.forces(0, spec.samples, cfg.sample_period)
+            th = rng.uniform(0, 2 * np.pi)  # rotate the vertical profile to a random direction
+            rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+            traj = simulate(cfg, f @ rot.T)
+            out.append(SampleSet(cfg, {k: getattr(traj, k) for k in SAMPLE_KEYS}))
+        if spec.static_states:
+            n = spec.static_states
+            r = spec.static_range * np.sqrt(rng.uniform(0, 1, n))
+            th = rng.uniform(0, 2 * np.pi, n)
+            states = np.zeros((n, STATE_SIZE))
+            states[:, 0], states[:, 1] = r * np.cos(th), r * np.sin(th)
+            b = observe(cfg, states, np.zeros((n, 2)), np.zeros(n))
+            out.append(SampleSet(cfg, {k: getattr(b, k) for k in SAMPLE_KEYS}))
+    return out
+
+
+def graph_and_targets(s: SampleSet, batch: dict[str, np.ndarray], feature_set: str):
+    g = build_graph(s.cfg, batch["ir_pos"], batch["ir_vel"], batch["or_pos"], batch["or_vel"], batch["f_ext"],
+                    feature_set)
+    return g, edge_targets(g.topo, batch["contact_forces"]), node_targets(g.topo, batch["ir_force"],
+                                                                          batch["or_force"])
+
+
+def compute_loss(model: LearnedBearingModel, out: ModelOutput, g, edge_t: torch.Tensor, node_t: torch.Tensor,
+                 w: LossWeights) -> tuple[torch.Tensor, dict[str, float]]:
+    norm = model.norm
+    edge_t, node_t = edge_t.float(), node_t.float()
+    q_t = (edge_t * g.normals.float()).sum(-1)
+    loaded = q_t > 1e-3 * norm.load_scale
+    parts: dict[str, torch.Tensor] = {}
+    if out.log_loads is not None:
+        lo = loaded & (g.overlap > 0)
+        parts["log_load"] = ((out.log_loads - torch.log(q_t.clamp_min(1e-30)))[lo] ** 2).mean() if lo.any() \
+            else out.log_loads.sum() * 0
+        err = ((out.edge_loads - q_t) / norm.load_scale) ** 2
+        parts["edge"] = err[loaded].mean() if loaded.any() else err.mean()
+    else:
+        err = (((out.edge_forces - edge_t) / norm.edge_force_scale) ** 2).sum(-1)
+        on = err[loaded].mean() if loaded.any() else err.new_zeros(())
+        off = err[~loaded].mean() if (~loaded).any() else err.new_zeros(())
+        parts["edge"] = on + off  # balanced: unloaded contacts are most edges
+    scale = model.node_force_scale[torch.as_tensor(g.topo.node_type)][:, None]
+    parts["node"] = (((out.node_forces - node_t) / scale) ** 2).sum(-1).mean()
+    total = sum(getattr(w, k) * v for k, v in parts.items())
+    return total, {k: float(v.detach()) for k, v in parts.items()}
+
+
+def load_errors(pred: np.ndarray, truth: np.ndarray, loaded_frac: float = 0.01) -> dict[str, float]:
+    """Median / p99 absolute % error of loaded rollers (truth > 1 % of the max) and the largest
+    unloaded prediction in % of the max load."""
+    qmax = float(truth.max()) if truth.size else 0.0
+    if qmax <= 0:
+        return {"median_pct": float("nan"), "p99_pct": float("nan"), "unloaded_max_pct": float("nan")}
+    loaded = truth > loaded_frac * qmax
+    rel = 100 * np.abs(pred[loaded] - truth[loaded]) / truth[loaded]
+    un = np.abs(pred[~loaded]) if (~loaded).any() else np.zeros(1)
+    return {"median_pct": float(np.median(rel)), "p99_pct": float(np.percentile(rel, 99)),
+            "unloaded_max_pct": float(100 * un.max() / qmax)}
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, progress: bool = True):
+        self.cfg = cfg
+        self.progress = progress
+        self.out = Path(cfg.out)
+
+    def _prepare(self) -> None:
+        c = self.cfg
+        torch.set_num_threads(c.threads)
+        train, val, used = load_training_data(c.data, c.val_loads)
+        base = train[0].cfg.replace(n_rollers=BearingConfig().n_rollers)
+        aug = make_augmentation(base, c.augment) if (c.augment.trajectories or c.augment.static_states) else []
+        self.base = base
+        self.used = used
+        self.train = merge(train + aug)
+        self.val = merge(val) if val else {}
+        self.n_train = {z: len(s) for z, s in self.train.items()}
+        self.n_aug = sum(len(s) for s in aug)
+        self.rng = np.random.default_rng(c.seed)
+        torch.manual_seed(c.seed)
+        stats = []
+        for s in self.train.values():
+            idx = self.rng.choice(len(s), size=min(len(s), 20000), replace=False)
+            stats.append(graph_and_targets(s, s.take(idx), c.model.feature_set))
+        self.norm = fit_normalization(stats)
+        self.model = LearnedBearingModel(c.model, self.norm)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=c.lr)
+        self.gamma = (c.lr_final / c.lr) ** (1.0 / max(c.steps, 1))
+        self.sched = torch.optim.lr_scheduler.ExponentialLR(self.opt, self.gamma)
+        vrng = np.random.default_rng(c.seed + 1)
+        self.val_batches = []
+        for s in self.val.values():
+            idx = np.sort(vrng.choice(len(s), size=min(len(s), c.val_samples), replace=False))
+            self.val_batches.append((s, s.take(idx)))
+        self.step = 0
+        self.best = float("inf")
+        self.history: list[dict[str, Any]] = []
+
+    def _batch(self):
+        zs = list(self.train)
+        p = np.array([self.n_train[z] for z in zs], dtype=float)
+        z = zs[int(self.rng.choice(len(zs), p=p / p.sum()))]
+        s = self.train[z]
+        return graph_and_targets(s, s.take(self.rng.integers(0, len(s), self.cfg.batch_size)),
+                                 self.cfg.model.feature_set)
+
+    def validate(self) -> dict[str, float]:
+        self.model.eval()
+        losses, preds, truths = [], [], []
+        with torch.inference_mode():
+            for s, b in self.val_batches:
+                g, et, nt = graph_and_targets(s, b, self.cfg.model.feature_set)
+                out = self.model(g)
+                loss, _ = compute_loss(self.model, out, g, et, nt, self.cfg.loss)
+                losses.append(float(loss))
+                z = s.cfg.n_rollers
+                f = out.edge_forces
+                contact = 0.5 * (f[:, 2 * z:3 * z] - f[:, :z])
+                preds.append((contact * g.normals[2 * z:3 * z].float()).sum(-1).numpy().ravel())
+                truths.append(np.linalg.norm(b["contact_forces"], axis=-1).ravel())
+        self.model.train()
+        if not losses:
+            return {}
+        m = load_errors(np.concatenate(preds), np.concatenate(truths))
+        return {"val_loss": float(np.mean(losses)), **{f"val_{k}": v for k, v in m.items()}}
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def _meta(self) -> dict[str, Any]:
+        return {"train_config": self.cfg.to_dict(), "step": self.step, "best": self.best,
+                "normalization": asdict(self.norm), "history": self.history,
+                "rng": self.rng.bit_generator.state}
+
+    def save_state(self) -> None:
+        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        opt_t, opt_meta = optimizer_tensors(self.opt)
+        tensors.update(opt_t)
+        tensors["torch_rng"] = torch.get_rng_state()
+        save_checkpoint(self.out / "checkpoint", tensors, {**self._meta(), "optimizer": opt_meta,
+                                                            "scheduler": self.sched.state_dict()}, stem="state")
+
+    def load_state(self) -> None:
+        tensors, meta = load_checkpoint(self.out / "checkpoint", stem="state")
+        saved = TrainConfig.from_dict(meta["train_config"])
+        mine = {k: v for k, v in self.cfg.to_dict().items() if k not in ("steps", "data", "out")}
+        theirs = {k: v for k, v in saved.to_dict().items() if k not in ("steps", "data", "out")}
+        if mine != theirs:
+            diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+            raise TwinError(f"cannot resume: hyper-parameters differ from the checkpoint in {diff}")
+        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        restore_optimizer(self.opt, tensors, meta["optimizer"])
+        self.sched.load_state_dict(meta["scheduler"])
+        torch.set_rng_state(tensors["torch_rng"])
+        self.rng.bit_generator.state = meta["rng"]
+        self.step, self.best, self.history = int(meta["step"]), float(meta["best"]), list(meta["history"])
+
+    def card(self, wall: float) -> dict[str, Any]:
+        return {"model": asdict(self.cfg.model), "train_config": self.cfg.to_dict(),
+                "training_data": {"dataset": str(self.cfg.data), "trajectories": self.used["train"],
+                                  "validation": self.used["val"], "augmentation": asdict(self.cfg.augment),
+                                  "augmentation_samples": self.n_aug,
+                                  "samples_per_z": {str(k): v for k, v in self.n_train.items()}},
+                "steps": self.step, "train_seconds": round(wall, 1), "threads": self.cfg.threads,
+                "parameters": sum(p.numel() for p in self.model.parameters()),
+                "validation": self.history[-1] if self.history else {}}
+
+    def run(self, resume: bool = False) -> dict[str, Any]:
+        c = self.cfg
+        self._prepare()
+        if resume:
+            self.load_state()
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(json.dumps(c.to_dict(), indent=2) + "\n", encoding="utf-8")
+        t_start = time.perf_counter()
+        wall0 = sum(h.get("seconds", 0.0) for h in self.history[-1:])
+        bar = tqdm(total=c.steps, initial=self.step, desc="training", unit="step", disable=not self.progress)
+        t_last, seen, ema = time.perf_counter(), 0, None
+        self.model.train()
+        while self.step < c.steps:
+            g, et, nt = self._batch()
+            out = self.model(g)
+            loss, parts = compute_loss(self.model, out, g, et, nt, c.loss)
+            if not torch.isfinite(loss):
+                raise TwinError(f"training diverged at step {self.step} (loss {float(loss)}); lower --lr")
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
+            self.sched.step()
+            self.step += 1
+            seen += c.batch_size
+            ema = float(loss) if ema is None else 0.98 * ema + 0.02 * float(loss)
+            now = time.perf_counter()
+            if now - t_last > 1.0 or self.step == c.steps:
+                bar.set_postfix(loss=f"{ema:.3g}", lr=f"{self.sched.get_last_lr()[0]:.2e}",
+                                samples_s=f"{seen / (now - t_last):.0f}")
+                t_last, seen = now, 0
+            bar.update(1)
+            if self.step % c.val_every == 0 or self.step == c.steps:
+                v = self.validate()
+                rec = {"step": self.step, "train_loss": ema, **parts, **v,
+                       "seconds": wall0 + time.perf_counter() - t_start}
+                self.history.append(rec)
+                with (self.out / "log.jsonl").open("a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(rec) + "\n")
+                key = v.get("val_loss", ema)
+                if key < self.best:
+                    self.best = key
+                    save_model(self.model, self.out / "model", self.base, self.card(rec["seconds"]))
+            if self.step % c.checkpoint_every == 0 or self.step == c.steps:
+                self.save_state()
+        bar.close()
+        wall = wall0 + time.perf_counter() - t_start
+        if not (self.out / "model" / "model.json").exists():
+            save_model(self.model, self.out / "model", self.base, self.card(wall))
+        return {"steps": self.step, "seconds": wall, "best": self.best, "last": self.history[-1]}
