@@ -1,0 +1,41 @@
+"""``twin-infer`` / ``python -m infer_node``: the inference node."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from infer_node.node import InferNode, load_estimator
+from twin import node_cli, zenoh_io
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = node_cli.node_parser("twin-infer", "Estimate roller loads and ring forces with the GNN for every state "
+                                           "block on twin/state/<id>; publish twin/roller_loads/<id> and "
+                                           "twin/ring_forces/<id> with the block's seq.")
+    p.add_argument("--model", default="default", metavar="MODEL",
+                   help="'default' (the shipped model) or a model path (default: default)")
+    p.add_argument("--threads", type=int, default=1, metavar="N",
+                   help="torch intra-op threads (default 1: the other nodes need the other core)")
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    cfg = node_cli.bearing_config(args)
+    est = load_estimator(args.model)
+    stop = zenoh_io.stop_on_signals()
+    with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
+        InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return node_cli.run_main("twin-infer", build_parser(), _run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""The inference node: state blocks in, GNN roller loads and ring forces out, bad input counted."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+
+from twin import wire, zenoh_io
+from twin.config import BearingConfig
+
+log = logging.getLogger("twin.infer")
+
+
+class Estimator(Protocol):
+    """What the node needs of :class:`twin.learned_model.BearingEstimator`."""
+
+    model_id: str
+    card: dict[str, Any]
+
+    def predict(self, cfg: BearingConfig, ir_pos: np.ndarray, ir_vel: np.ndarray, or_pos: np.ndarray,
+                or_vel: np.ndarray, f_ext: np.ndarray) -> Any: ...
+
+
+def load_estimator(spec: str) -> Estimator:
+    """The shipped model (``default``) or a model path; TwinError if missing or corrupt."""
+    from twin.learned_model import BearingEstimator  # torch import only where inference runs
+
+    return BearingEstimator.load(spec)
+
+
+class InferNode:
+    """One batch prediction per state block, answered on roller_loads and ring_forces with its seq.
+
+    The node never stops on bad input: every payload that breaks the wire contract, repeats or
+    reorders ``seq``, or makes the model fail is counted by reason, logged, and skipped.
+    """
+
+    def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
+                 bearing_id: str = wire.DEFAULT_BEARING_ID, stats_period: float = 5.0):
+        self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
+        self.stats_period = stats_period
+        self.rejects = wire.Rejects(log)
+        self.seq = wire.SeqTracker()
+        self._angles = cfg.roller_angles()
+        self.blocks = 0
+        self.samples = 0
+        self.predict_s = 0.0  # time inside the model
+        self._latency: deque[float] = deque(maxlen=1000)  # s from state sent to predictions published
+        self._lock = threading.Lock()
+        self.started = time.time()
+
+    # -- statistics -----------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        with self._lock:
+            lat = np.array(self._latency) if self._latency else np.zeros(1)
+            return {"blocks": self.blocks, "samples": self.samples, "last_seq": self.seq.last,
+                    "graphs_per_s": self.samples / self.predict_s if self.predict_s > 0 else 0.0,
+                    "lag_p50_s": float(np.percentile(lat, 50)), "lag_p99_s": float(np.percentile(lat, 99)),
+                    "lag_last_s": float(lat[-1]), "rejected": dict(self.rejects.counts),
+                    "rejected_total": self.rejects.total, "missed_blocks": self.seq.missed,
+                    "restarts": self.seq.restarts, "uptime_s": time.time() - self.started}
+
+    def _info(self) -> bytes:
+        return wire.info_payload("infer", self.bearing_id, self.cfg, self.est.card, self.stats())
+
+    # -- processing -----------------------------------------------------------------
+    def handle(self, payload: bytes) -> tuple[bytes, bytes] | None:
+        """Encoded (roller_loads, ring_forces) answering one state payload, or None if rejected."""
+        try:
+            state = wire.decode(payload, kind="state", n_rollers=self.cfg.n_rollers, bearing_id=self.bearing_id)
+            if not np.allclose(state["roller_angles"], self._angles, rtol=0, atol=1e-9):
+                raise wire.WireError("wrong_rollers", "roller angles differ from the configuration's")
+            restarts = self.seq.restarts
+            gap = self.seq.accept(state.seq)
+        except wire.WireError as exc:
+            self.rejects.add(exc.reason, str(exc))
+            return None
+        if gap:
+            log.warning("%d state block(s) missing before seq %d", gap, state.seq)
+        if self.seq.restarts != restarts:
+            log.warning("state stream restarted (seq back to 0)")
+        t = time.perf_counter()
+        try:
+            pred = self.est.predict(self.cfg, state["ir_pos"], state["ir_vel"], state["or_pos"], state["or_vel"],
+                                    state["f_ext"])
+            loads, rings = wire.prediction_messages(state, pred, self.est.model_id, sent=time.time())
+            out = wire.encode(loads), wire.encode(rings)
+        except (ValueError, RuntimeError) as exc:  # TwinError from the model or the encoder, torch errors
+            self.rejects.add("model_error", str(exc))
+            return None
+        dt = time.perf_counter() - t
+        with self._lock:
+            self.blocks += 1
+            self.samples += state.n
+            self.predict_s += dt
+            if state.sent is not None:
+                self._latency.append(time.time() - state.sent)
+        return out
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve until ``stop`` is set; keeps running while peers or the router come and go."""
+        bid = self.bearing_id
+        inbox = zenoh_io.Inbox(self.session, wire.key("state", bid))
+        pub_loads = zenoh_io.reliable_publisher(self.session, wire.key("roller_loads", bid))
+        pub_rings = zenoh_io.reliable_publisher(self.session, wire.key("ring_forces", bid))
+        token = self.session.liveliness().declare_token(wire.liveliness_key("infer", bid))
+        info = zenoh_io.serve_info(self.session, bid, self._info)
+        log.info("serving model %s for Z = %d on %s", self.est.model_id, self.cfg.n_rollers, wire.key("state", bid))
+        next_stats = time.monotonic() + self.stats_period
+        try:
+            while not stop.is_set():
+                sample = inbox.get(timeout=0.1)
+                if sample is not None:
+                    out = self.handle(sample.payload.to_bytes())
+                    if out is not None:
+                        pub_loads.put(out[0])
+                        pub_rings.put(out[1])
+                if time.monotonic() >= next_stats:
+                    next_stats += self.stats_period
+                    st = self.stats()
+                    log.info("%d blocks, %d samples, %.0f graphs/s in the model, lag p50 %.1f ms p99 %.1f ms, "
+                             "rejected %d %s", st["blocks"], st["samples"], st["graphs_per_s"],
+                             st["lag_p50_s"] * 1e3, st["lag_p99_s"] * 1e3, st["rejected_total"], st["rejected"])
+        finally:
+            info.undeclare()
+            token.undeclare()
+            inbox.close()
+            pub_loads.undeclare()
+            pub_rings.undeclare()

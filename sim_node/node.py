@@ -1,0 +1,132 @@
+"""The simulator node: physics as a stand-in for sensors, publishing state and truth blocks."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from twin import wire, zenoh_io
+from twin.config import BearingConfig
+from twin.errors import TwinError
+from twin.profiles import PROFILES, LoadProfile
+from twin.simulator import Simulator
+
+log = logging.getLogger("twin.sim")
+
+#: live-twin defaults, chosen from benchmarks/twin_up_lag.py on the 2-core reference machine
+DEFAULT_SAMPLE_RATE = 5000.0  # Hz
+DEFAULT_BLOCK = 250  # samples per message: 20 messages/s
+DEFAULT_INTEGRATOR_STEP = 2e-6  # s; converged to ~1e-5 relative, half the CPU of 1 us
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """What the simulator plays: scenario, pacing and blocking.
+
+    ``period`` is the scenario's cycle in seconds (the paper profile's steps sit at 1/3 and 2/3
+    of it); ``speed`` 1 is real time, 0 as fast as possible; ``duration`` (simulated seconds,
+    None = forever) ends the stream after whole blocks.
+    """
+
+    bearing_id: str = wire.DEFAULT_BEARING_ID
+    scenario: str = "paper"
+    load: float = 13000.0
+    period: float = 3.0
+    frequency: float = 2.0
+    speed: float = 1.0
+    block: int = DEFAULT_BLOCK
+    duration: float | None = None
+    stats_period: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.scenario not in PROFILES:
+            raise TwinError(f"unknown scenario {self.scenario!r}; choose one of {', '.join(PROFILES)}")
+        if not 1 <= self.block <= wire.MAX_BLOCK_SAMPLES:
+            raise TwinError(f"block must be 1..{wire.MAX_BLOCK_SAMPLES} samples, got {self.block}")
+        if not self.speed >= 0:
+            raise TwinError(f"speed must be >= 0, got {self.speed}")
+        if not self.period > 0:
+            raise TwinError(f"period must be > 0 s, got {self.period}")
+        if self.duration is not None and not self.duration > 0:
+            raise TwinError(f"duration must be > 0 s, got {self.duration}")
+
+    def profile(self, cfg: BearingConfig) -> LoadProfile:
+        samples = max(1, round(self.period / cfg.sample_period))
+        return LoadProfile(self.scenario, self.load, period=samples, frequency=self.frequency, repeat=True)
+
+    def blocks(self, cfg: BearingConfig) -> int | None:
+        """Number of blocks to publish (None = endless)."""
+        if self.duration is None:
+            return None
+        return max(1, round(self.duration / (cfg.sample_period * self.block)))
+
+
+class SimNode:
+    """Integrates block after block, paces them to wall-clock time and publishes state + truth."""
+
+    def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: SimSettings):
+        self.session, self.cfg, self.s = session, cfg, settings
+        self.profile = settings.profile(cfg)
+        self.sim = Simulator(cfg, max_load=self.profile.max_load())
+        self.seq = 0
+        self.lag = 0.0  # s of simulated time the stream is behind wall clock x speed
+        self.started = time.time()
+        self._lock = threading.Lock()
+
+    def stats(self) -> dict[str, Any]:
+        with self._lock:
+            return {"blocks": self.seq, "samples": self.seq * self.s.block, "sim_time": self.sim.sample *
+                    self.cfg.sample_period, "lag_s": self.lag, "speed": self.s.speed, "block": self.s.block,
+                    "sample_rate": 1.0 / self.cfg.sample_period, "scenario": self.s.scenario,
+                    "uptime_s": time.time() - self.started}
+
+    def _info(self) -> bytes:
+        return wire.info_payload("sim", self.s.bearing_id, self.cfg, None, self.stats())
+
+    def run(self, stop: threading.Event) -> int:
+        """Publish until ``stop`` is set or ``duration`` is reached; returns the blocks published."""
+        bid, n = self.s.bearing_id, self.s.block
+        pub_state = zenoh_io.reliable_publisher(self.session, wire.key("state", bid))
+        pub_truth = zenoh_io.reliable_publisher(self.session, wire.key("truth", bid))
+        token = self.session.liveliness().declare_token(wire.liveliness_key("sim", bid))
+        info = zenoh_io.serve_info(self.session, bid, self._info)
+        total = self.s.blocks(self.cfg)
+        log.info("publishing %s blocks of %d samples at %.6g Hz (%s, F0 = %g N, speed %g)",
+                 "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.s.scenario,
+                 self.s.load, self.s.speed)
+        t_start = time.monotonic()
+        next_stats = t_start + self.s.stats_period
+        try:
+            while not stop.is_set() and (total is None or self.seq < total):
+                f = self.profile.forces(self.sim.sample, n, self.cfg.sample_period)
+                block = self.sim.advance(f)
+                sim_end = self.sim.sample * self.cfg.sample_period  # the block is "measured" by then
+                if self.s.speed > 0:
+                    wait = t_start + sim_end / self.s.speed - time.monotonic()
+                    if wait > 0 and stop.wait(wait):
+                        break
+                now = time.time()
+                state = wire.state_message(bid, self.seq, self.cfg, block, sent=now)
+                pub_state.put(wire.encode(state))
+                pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
+                with self._lock:
+                    self.seq += 1
+                    if self.s.speed > 0:
+                        self.lag = max(0.0, (time.monotonic() - t_start) * self.s.speed - sim_end)
+                if time.monotonic() >= next_stats:
+                    next_stats += self.s.stats_period
+                    st = self.stats()
+                    log.info("published %d blocks, sim time %.3f s, lag %.1f ms",
+                             st["blocks"], st["sim_time"], st["lag_s"] * 1e3)
+        finally:
+            info.undeclare()
+            token.undeclare()
+            pub_state.undeclare()
+            pub_truth.undeclare()
+        log.info("stopped after %d blocks (%d samples)", self.seq, self.seq * n)
+        return self.seq

@@ -1,0 +1,105 @@
+"""Helpers for the live-twin tests: in-process Zenoh on loopback, node threads, an exact estimator."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from twin import zenoh_io
+from twin.config import BearingConfig
+from twin.simulator import observe
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def peer(endpoint: str) -> zenoh_io.ZenohOptions:
+    """A peer connecting to ``endpoint`` (multicast scouting is off in every built config)."""
+    return zenoh_io.ZenohOptions(mode="peer", connect=(endpoint,))
+
+
+@contextlib.contextmanager
+def router(port: int) -> Iterator[zenoh.Session]:
+    s = zenoh_io.open_session(zenoh_io.router_options(port))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@contextlib.contextmanager
+def session(endpoint: str) -> Iterator[zenoh.Session]:
+    s = zenoh_io.open_session(peer(endpoint))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@contextlib.contextmanager
+def node_thread(run: Callable[[threading.Event], Any]) -> Iterator[threading.Event]:
+    """Run ``run(stop)`` in a thread; stop and join it on exit (re-raising nothing silently)."""
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            run(stop)
+        except BaseException as exc:  # surfaced in the test below
+            errors.append(exc)
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    try:
+        yield stop
+    finally:
+        stop.set()
+        th.join(timeout=10)
+        assert not th.is_alive(), "node thread did not stop"
+    if errors:
+        raise errors[0]
+
+
+def wait_for(cond: Callable[[], bool], timeout: float = 10.0, step: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(step)
+    return cond()
+
+
+@dataclass
+class ExactPrediction:
+    roller_loads: np.ndarray
+    contact_forces: np.ndarray
+    ir_force: np.ndarray
+    or_force: np.ndarray
+
+
+class ExactEstimator:
+    """The contact law itself behind the estimator interface: isolates wire/node tests from model error."""
+
+    model_id = "exact-physics"
+    card: dict[str, Any] = {"name": "exact physics (test double)"}
+
+    def __init__(self) -> None:
+        self.calls: list[int] = []
+
+    def predict(self, cfg: BearingConfig, ir_pos: np.ndarray, ir_vel: np.ndarray, or_pos: np.ndarray,
+                or_vel: np.ndarray, f_ext: np.ndarray) -> ExactPrediction:
+        self.calls.append(len(ir_pos))
+        states = np.concatenate([ir_pos, ir_vel, or_pos, or_vel], axis=1)
+        b = observe(cfg, states, f_ext, np.zeros(len(f_ext)))
+        return ExactPrediction(b.roller_loads, b.contact_forces, b.ir_force, b.or_force)

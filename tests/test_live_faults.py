@@ -1,0 +1,135 @@
+"""Bad input on the wire and a network that comes and goes: counted, logged, survived, resumed."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import orjson
+from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+
+from infer_node.node import InferNode
+from twin import wire, zenoh_io
+from twin.config import BearingConfig
+from twin.profiles import LoadProfile
+from twin.simulator import Simulator
+from viz.node import RecorderNode
+from viz.recorder import Recorder
+
+CFG = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
+N = 20
+
+
+def state_payloads(count: int, cfg: BearingConfig = CFG) -> list[bytes]:
+    """Valid encoded state blocks with seq 0 .. count-1."""
+    sim = Simulator(cfg, max_load=13000)
+    prof = LoadProfile("step", 13000, period=40)
+    out = []
+    for seq in range(count):
+        b = sim.advance(prof.forces(sim.sample, N, cfg.sample_period))
+        out.append(wire.encode(wire.state_message("b0", seq, cfg, b)))
+    return out
+
+
+def tamper(payload: bytes, **changes) -> bytes:
+    doc = orjson.loads(payload)
+    doc.update(changes)
+    return json.dumps(doc).encode()  # the stdlib writes NaN/Infinity tokens, like naive senders do
+
+
+def drain_seqs(inbox: zenoh_io.Inbox) -> list[int]:
+    out = []
+    while (smp := inbox.get(timeout=0)) is not None:
+        out.append(orjson.loads(smp.payload.to_bytes())["seq"])
+    return out
+
+
+def collect_seqs(inbox: zenoh_io.Inbox, count: int, timeout: float = 10.0) -> list[int]:
+    got: list[int] = []
+    wait_for(lambda: bool(got.extend(drain_seqs(inbox))) or len(got) >= count, timeout=timeout)
+    return got
+
+
+def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
+    caplog.set_level(logging.WARNING)
+    good = state_payloads(4)
+    doc = orjson.loads(good[1])
+    z14 = state_payloads(2, CFG.replace(n_rollers=14))[1]
+    big = b'{"schema": "twin.state.v1", "pad": "' + b"x" * (wire.MAX_PAYLOAD_BYTES + 10) + b'"}'
+    nan_row = [[float("nan"), 0.0]] + doc["ir_pos"][1:]
+    sequence = [
+        ("ok", good[0]),
+        ("malformed_json", b'{"schema": "twin.state.v1", "seq": '),
+        ("unknown_schema", tamper(good[1], schema="twin.state.v2")),
+        ("bad_shape", tamper(good[1], ir_pos=[[0.0, 0.0, 0.0]] * N)),
+        ("bad_shape", tamper(good[1], f_ext=doc["f_ext"][:-1])),
+        ("non_finite", tamper(good[1], ir_pos=nan_row)),
+        ("non_finite", orjson.dumps({**doc, "or_vel": [[None, 0.0]] * N})),
+        ("non_finite", tamper(good[1], t0=float("inf"))),
+        ("wrong_rollers", z14),
+        ("oversized", big),
+        ("bad_field", tamper(good[1], seq=-1)),
+        ("ok", good[1]),
+        ("duplicate_seq", good[1]),
+        ("ok", good[2]),
+        ("ok", good[3]),
+        ("out_of_order_seq", good[2]),
+        ("ok", good[0]),  # simulator restart: seq back to 0
+        ("ok", good[1]),
+    ]
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    with router(port), session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_pub:
+        infer = InferNode(s_inf, CFG, ExactEstimator())
+        rec = RecorderNode(s_viz, CFG, Recorder(CFG, "b0", tmp_path / "bad.rrd"))
+        out = zenoh_io.Inbox(s_pub, wire.key("roller_loads", "b0"))
+        with node_thread(infer.run), node_thread(rec.run):
+            assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_pub, "b0", timeout=0.5)))
+            pub = zenoh_io.reliable_publisher(s_pub, wire.key("state", "b0"))
+            for _, payload in sequence:
+                pub.put(payload)
+            n_ok = sum(r == "ok" for r, _ in sequence)
+            assert wait_for(lambda: infer.stats()["blocks"] == n_ok and infer.rejects.total == len(sequence) - n_ok)
+            assert wait_for(lambda: rec.recorder.counts["state"] == n_ok)
+            pub.undeclare()
+            seqs = drain_seqs(out)
+            viz_stats = rec.stats()
+        out.close()
+    expected = {}
+    for reason, _ in sequence:
+        if reason != "ok":
+            expected[reason] = expected.get(reason, 0) + 1
+    assert dict(infer.rejects.counts) == expected
+    assert seqs == [0, 1, 2, 3, 0, 1]
+    assert infer.seq.restarts == 1
+    # the recorder rejects the same malformed payloads and skips the repeated / reordered blocks
+    wire_level = {k: v for k, v in expected.items() if not k.endswith("_seq")}
+    assert viz_stats["rejected"] == wire_level
+    assert viz_stats["duplicates"] == 2 and viz_stats["restarts"] == 1
+    logged = caplog.text
+    for reason in expected:
+        assert reason in logged
+
+
+def test_infer_survives_router_and_peer_restart():
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    good = state_payloads(3)
+    with session(ep) as s_inf:  # the node starts before any router exists
+        infer = InferNode(s_inf, CFG, ExactEstimator())
+        with node_thread(infer.run):
+            for attempt, payloads in enumerate((good[:2], good[:3])):
+                with router(port), session(ep) as s_pub:
+                    out = zenoh_io.Inbox(s_pub, wire.key("roller_loads", "b0"))
+                    assert wait_for(lambda: "infer" in zenoh_io.query_info(s_pub, "b0", timeout=0.5), timeout=20)
+                    pub = zenoh_io.reliable_publisher(s_pub, wire.key("state", "b0"))
+                    for p in payloads:
+                        pub.put(p)
+                    assert collect_seqs(out, len(payloads)) == list(range(len(payloads)))
+                    pub.undeclare()
+                    out.close()
+                # router and publisher are gone now; the node keeps running
+                assert infer.stats()["restarts"] == attempt
+    assert infer.stats()["blocks"] == 5 and infer.rejects.total == 0
+    np.testing.assert_equal(infer.seq.last, 2)

@@ -1,0 +1,484 @@
+"""The wire contract of the live twin: key expressions, message schemas, strict encode/decode.
+
+This is the only module that knows the message format. One message carries a block of ``n``
+consecutive samples of one bearing, as JSON (encoding ``application/json``), SI units:
+
+==================  ===============================  ==============================================
+key expression      schema                           arrays
+==================  ===============================  ==============================================
+twin/state/<id>     twin.state.v1                    ir_pos, ir_vel, or_pos, or_vel, f_ext (n x 2),
+                                                     roller_angles (Z)
+twin/truth/<id>     twin.truth.v1                    roller_loads (n x Z), ir_force, or_force (n x 2)
+twin/roller_loads/  twin.roller_loads.v1             roller_loads (n x Z), contact_forces (n x Z x 2),
+<id>                                                 model
+twin/ring_forces/   twin.ring_forces.v1              ir_force, or_force (n x 2), model
+<id>
+twin/info/<id>      twin.info.v1 (queryable reply)   node, config, model card, stats
+==================  ===============================  ==============================================
+
+Every data message also has ``schema``, ``bearing_id``, ``seq`` (block counter, 0 at stream start),
+``t0`` (time of the first sample, s), ``dt`` (sample period, s), ``n`` and optionally ``sent``
+(wall-clock publish time, s since the UNIX epoch, for latency measurements). Truth and predictions
+repeat the ``seq``, ``t0`` and ``n`` of the state block they belong to, so clients pair by ``seq``.
+
+Decoding never trusts the sender: a bad payload raises :class:`WireError` whose ``reason`` names
+the class of fault, so a node can count rejects per reason and carry on.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+
+from twin.config import BearingConfig
+from twin.errors import TwinError
+
+#: data message kinds, each published on ``twin/<kind>/<bearing_id>``
+KINDS = ("state", "truth", "roller_loads", "ring_forces")
+PREDICTION_KINDS = ("roller_loads", "ring_forces")
+VERSION = 1
+ENCODING = "application/json"
+#: largest accepted payload; bigger messages are rejected before parsing (memory safety)
+MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
+MAX_BLOCK_SAMPLES = 10_000
+MAX_ROLLERS = 256
+DEFAULT_BEARING_ID = "b0"
+NODES = ("sim", "infer", "viz")
+_ID_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_HEADER = ("schema", "bearing_id", "seq", "t0", "dt", "n")
+
+# shape codes: "n2" = (n, 2), "nz" = (n, Z), "nz2" = (n, Z, 2), "z" = (Z,)
+_SHAPE_DOC = {"n2": "n x 2", "nz": "n x Z", "nz2": "n x Z x 2", "z": "Z"}
+#: per kind: array field -> (shape code, unit, description)
+ARRAYS: dict[str, dict[str, tuple[str, str, str]]] = {
+    "state": {
+        "ir_pos": ("n2", "m", "inner-ring centre (x, y)"),
+        "ir_vel": ("n2", "m/s", "inner-ring velocity"),
+        "or_pos": ("n2", "m", "outer-ring centre"),
+        "or_vel": ("n2", "m/s", "outer-ring velocity"),
+        "f_ext": ("n2", "N", "external force on the outer ring"),
+        "roller_angles": ("z", "rad", "roller angular positions psi_j (roller 0 at bottom, counter-clockwise)"),
+    },
+    "truth": {
+        "roller_loads": ("nz", "N", "simulated contact load Q_j of each roller"),
+        "ir_force": ("n2", "N", "simulated net force on the inner ring (m a)"),
+        "or_force": ("n2", "N", "simulated net force on the outer ring (m a)"),
+    },
+    "roller_loads": {
+        "roller_loads": ("nz", "N", "estimated contact load Q_j of each roller"),
+        "contact_forces": ("nz2", "N", "estimated force of roller j on the outer ring"),
+    },
+    "ring_forces": {
+        "ir_force": ("n2", "N", "estimated net force on the inner ring"),
+        "or_force": ("n2", "N", "estimated net force on the outer ring"),
+    },
+}
+
+#: every reason a message can be rejected for (WireError.reason)
+#: reject log lines per reason before only every 1000th is logged (a flood must not flood the log)
+REJECT_LOG_FIRST = 20
+REASONS = ("oversized", "malformed_json", "non_finite", "unknown_schema", "bad_field", "bad_shape",
+           "wrong_rollers", "wrong_bearing", "duplicate_seq", "out_of_order_seq")
+
+
+class WireError(TwinError):
+    """A message that breaks the wire contract; ``reason`` is one of :data:`REASONS`."""
+
+    def __init__(self, reason: str, detail: str):
+        assert reason in REASONS, reason
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+# -- key expressions -------------------------------------------------------------------
+def check_bearing_id(bearing_id: str) -> str:
+    """A bearing id is one key-expression chunk: 1-64 of ``A-Z a-z 0-9 _ . -``."""
+    if not isinstance(bearing_id, str) or not _ID_RE.match(bearing_id):
+        raise TwinError(f"bearing id must be 1-64 characters of A-Z a-z 0-9 _ . - , got {bearing_id!r}")
+    return bearing_id
+
+
+def key(kind: str, bearing_id: str) -> str:
+    """``twin/<kind>/<bearing_id>`` for a data kind or ``info``."""
+    if kind not in (*KINDS, "info"):
+        raise TwinError(f"unknown message kind {kind!r}")
+    return f"twin/{kind}/{check_bearing_id(bearing_id)}"
+
+
+def data_selector(bearing_id: str) -> str:
+    """One subscription for every data kind of a bearing (info is a queryable, not a put)."""
+    return f"twin/*/{check_bearing_id(bearing_id)}"
+
+
+def liveliness_key(node: str, bearing_id: str) -> str:
+    """``twin/alive/<bearing_id>/<node>``: the liveliness token a running node holds."""
+    if node not in NODES:
+        raise TwinError(f"unknown node {node!r}")
+    return f"twin/alive/{check_bearing_id(bearing_id)}/{node}"
+
+
+def kind_of_key(key_expr: str) -> str:
+    """The data kind of a received sample's key (``twin/<kind>/<id>``), or raise WireError."""
+    parts = str(key_expr).split("/")
+    if len(parts) != 3 or parts[0] != "twin" or parts[1] not in KINDS:
+        raise WireError("unknown_schema", f"not a twin data key: {key_expr!r}")
+    return parts[1]
+
+
+def schema_id(kind: str) -> str:
+    return f"twin.{kind}.v{VERSION}"
+
+
+_KIND_OF_SCHEMA = {schema_id(k): k for k in KINDS}
+
+
+# -- messages --------------------------------------------------------------------------
+@dataclass
+class Message:
+    """One block of n samples of one kind; ``arrays`` holds the kind's arrays (float64, SI)."""
+
+    kind: str
+    bearing_id: str
+    seq: int
+    t0: float
+    dt: float
+    arrays: dict[str, np.ndarray]
+    model: str | None = None
+    sent: float | None = None
+
+    @property
+    def n(self) -> int:
+        """Samples in the block (rows of the first n x ... array)."""
+        return len(next(v for name, v in self.arrays.items() if name != "roller_angles"))
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    @property
+    def n_rollers(self) -> int | None:
+        for name, (shape, _, _) in ARRAYS[self.kind].items():
+            if shape in ("nz", "nz2"):
+                return int(self.arrays[name].shape[1])
+            if shape == "z":
+                return int(self.arrays[name].shape[0])
+        return None
+
+    @property
+    def times(self) -> np.ndarray:
+        """Sample times t0 + k dt (s)."""
+        return self.t0 + self.dt * np.arange(self.n)
+
+
+def state_message(bearing_id: str, seq: int, cfg: BearingConfig, block: Any, sent: float | None = None) -> Message:
+    """The state block of a :class:`twin.simulator.SampleBlock`."""
+    arrays = {k: getattr(block, k) for k in ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext")}
+    arrays["roller_angles"] = cfg.roller_angles()
+    return Message("state", bearing_id, seq, float(block.t[0]), cfg.sample_period, arrays, sent=sent)
+
+
+def truth_message(state: Message, block: Any, sent: float | None = None) -> Message:
+    """The ground truth belonging to ``state`` (same seq, t0, n)."""
+    arrays = {"roller_loads": block.roller_loads, "ir_force": block.ir_force, "or_force": block.or_force}
+    return Message("truth", state.bearing_id, state.seq, state.t0, state.dt, arrays, sent=sent)
+
+
+def prediction_messages(state: Message, pred: Any, model: str, sent: float | None = None) -> tuple[Message, Message]:
+    """roller_loads and ring_forces answering ``state`` from an estimator prediction."""
+    loads = Message("roller_loads", state.bearing_id, state.seq, state.t0, state.dt,
+                    {"roller_loads": pred.roller_loads, "contact_forces": pred.contact_forces}, model=model, sent=sent)
+    rings = Message("ring_forces", state.bearing_id, state.seq, state.t0, state.dt,
+                    {"ir_force": pred.ir_force, "or_force": pred.or_force}, model=model, sent=sent)
+    return loads, rings
+
+
+# -- validation ------------------------------------------------------------------------
+def _check_int(name: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int | np.integer) or not lo <= v <= hi:
+        raise WireError("bad_field", f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+    return int(v)
+
+
+def _check_float(name: str, v: Any, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float | np.floating):
+        raise WireError("bad_field", f"{name} must be a number, got {type(v).__name__}")
+    if not math.isfinite(v):
+        raise WireError("non_finite", f"{name} is not finite")
+    if positive and v <= 0:
+        raise WireError("bad_field", f"{name} must be > 0, got {v!r}")
+    return float(v)
+
+
+def _as_array(name: str, value: Any) -> np.ndarray:
+    if isinstance(value, np.ndarray):
+        a = value
+    else:
+        try:
+            a = np.array(value)
+        except (ValueError, TypeError) as exc:  # ragged nesting
+            raise WireError("bad_shape", f"{name} is not a rectangular array") from exc
+    if a.dtype.kind == "O":
+        if any(x is None for x in a.ravel()):
+            raise WireError("non_finite", f"{name} contains null (how JSON writers encode NaN or inf)")
+        raise WireError("bad_shape", f"{name} is not a rectangular array of numbers")
+    if a.dtype.kind not in "iuf":
+        raise WireError("bad_field", f"{name} must hold numbers, got {a.dtype} values")
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        raise WireError("non_finite", f"{name} contains NaN or inf")
+    return a
+
+
+def _check_arrays(kind: str, raw: dict[str, Any], n: int | None, n_rollers: int | None) -> dict[str, np.ndarray]:
+    """Convert and check every array of ``kind``: shapes, one n, one Z (= ``n_rollers`` if given)."""
+    out = {}
+    z = n_rollers
+    for name, (shape, _, _) in ARRAYS[kind].items():
+        a = _as_array(name, raw[name])
+        ndim = {"z": 1, "n2": 2, "nz": 2, "nz2": 3}[shape]
+        if a.ndim != ndim or (shape in ("n2", "nz2") and a.shape[-1] != 2):
+            raise WireError("bad_shape", f"{name} must be {_SHAPE_DOC[shape]}, got shape {a.shape}")
+        if shape != "z":
+            if n is None:
+                n = a.shape[0]
+            if a.shape[0] != n:
+                raise WireError("bad_shape", f"{name} has {a.shape[0]} rows, expected n = {n}")
+        if shape != "n2":
+            got_z = a.shape[0] if shape == "z" else a.shape[1]
+            if z is None:
+                z = got_z
+            if got_z != z:
+                raise WireError("wrong_rollers", f"{name} is for Z = {got_z} rollers, expected Z = {z}")
+            if not 3 <= got_z <= MAX_ROLLERS:
+                raise WireError("bad_shape", f"{name}: roller count must be in [3, {MAX_ROLLERS}], got {got_z}")
+        out[name] = a
+    if n is None or not 1 <= n <= MAX_BLOCK_SAMPLES:
+        raise WireError("bad_shape", f"a block must hold 1 to {MAX_BLOCK_SAMPLES} samples, got {n}")
+    return out
+
+
+def validate(msg: Message, n_rollers: int | None = None, bearing_id: str | None = None,
+             n: int | None = None) -> Message:
+    """Check (and normalise to float64 arrays) a message against the contract.
+
+    ``n_rollers``, ``bearing_id`` and ``n``, when given, are what the receiver expects.
+    """
+    if msg.kind not in KINDS:
+        raise WireError("unknown_schema", f"unknown message kind {msg.kind!r}")
+    if not isinstance(msg.bearing_id, str) or not _ID_RE.match(msg.bearing_id):
+        raise WireError("bad_field", f"bad bearing_id {msg.bearing_id!r}")
+    if bearing_id is not None and msg.bearing_id != bearing_id:
+        raise WireError("wrong_bearing", f"message for bearing {msg.bearing_id!r}, expected {bearing_id!r}")
+    msg.seq = _check_int("seq", msg.seq, 0, 2**53)
+    msg.t0 = _check_float("t0", msg.t0)
+    msg.dt = _check_float("dt", msg.dt, positive=True)
+    if msg.sent is not None:
+        msg.sent = _check_float("sent", msg.sent)
+    missing = set(ARRAYS[msg.kind]) - set(msg.arrays)
+    extra = set(msg.arrays) - set(ARRAYS[msg.kind])
+    if missing or extra:
+        raise WireError("bad_field", f"{msg.kind}: missing {sorted(missing)}, unexpected {sorted(extra)}")
+    msg.arrays = _check_arrays(msg.kind, msg.arrays, n, n_rollers)
+    if msg.kind in PREDICTION_KINDS:
+        if not isinstance(msg.model, str) or not 1 <= len(msg.model) <= 200:
+            raise WireError("bad_field", f"{msg.kind} needs a model id (string of 1-200 characters)")
+    elif msg.model is not None:
+        raise WireError("bad_field", f"{msg.kind} carries no model field")
+    return msg
+
+
+# -- encode / decode -------------------------------------------------------------------
+def encode(msg: Message) -> bytes:
+    """Validate and serialise to JSON bytes; raise WireError rather than send a bad message."""
+    validate(msg)
+    doc: dict[str, Any] = {"schema": schema_id(msg.kind), "bearing_id": msg.bearing_id, "seq": int(msg.seq),
+                           "t0": float(msg.t0), "dt": float(msg.dt), "n": int(msg.n)}
+    if msg.sent is not None:
+        doc["sent"] = float(msg.sent)
+    if msg.model is not None:
+        doc["model"] = msg.model
+    doc.update(msg.arrays)
+    data = orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError("oversized", f"{len(data)} bytes > {MAX_PAYLOAD_BYTES}; publish smaller blocks")
+    return data
+
+
+def _parse(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:
+    if isinstance(payload, str):
+        payload = payload.encode()
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+    try:
+        doc = orjson.loads(payload)
+    except orjson.JSONDecodeError as exc:
+        text = bytes(payload)
+        if b"NaN" in text or b"Infinity" in text or "infinity" in str(exc):
+            raise WireError("non_finite", f"NaN or inf in the payload ({exc})") from exc
+        raise WireError("malformed_json", str(exc)) from exc
+    if not isinstance(doc, dict):
+        raise WireError("malformed_json", f"payload must be a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+def decode(payload: bytes | bytearray | memoryview | str, *, kind: str | None = None,
+           n_rollers: int | None = None, bearing_id: str | None = None) -> Message:
+    """Parse and validate one data message.
+
+    ``kind`` (from the key expression) must match the schema; ``n_rollers`` and ``bearing_id``,
+    when given, must match the receiver's configuration.
+    """
+    doc = _parse(payload)
+    schema = doc.get("schema")
+    got_kind = _KIND_OF_SCHEMA.get(schema) if isinstance(schema, str) else None
+    if got_kind is None:
+        raise WireError("unknown_schema", f"unknown schema {schema!r}; this node speaks "
+                                          f"{', '.join(_KIND_OF_SCHEMA)}")
+    if kind is not None and got_kind != kind:
+        raise WireError("unknown_schema", f"schema {schema!r} received on a {kind!r} key")
+    allowed = {*_HEADER, "sent", *ARRAYS[got_kind], *(("model",) if got_kind in PREDICTION_KINDS else ())}
+    missing = [k for k in (*_HEADER, *ARRAYS[got_kind]) if k not in doc]
+    extra = sorted(set(doc) - allowed)
+    if missing or extra:
+        raise WireError("bad_field", f"{schema}: missing {missing}, unexpected {extra}")
+    n = _check_int("n", doc["n"], 1, MAX_BLOCK_SAMPLES)
+    msg = Message(got_kind, doc["bearing_id"], doc["seq"], doc["t0"], doc["dt"],
+                  {k: doc[k] for k in ARRAYS[got_kind]}, model=doc.get("model"), sent=doc.get("sent"))
+    return validate(msg, n_rollers=n_rollers, bearing_id=bearing_id, n=n)
+
+
+# -- stream order ----------------------------------------------------------------------
+class SeqTracker:
+    """Enforces increasing ``seq`` on one stream; a jump back to 0 is a sender restart.
+
+    :meth:`accept` returns the number of blocks skipped before this one (a gap the caller counts)
+    and raises WireError for a duplicate or out-of-order block.
+    """
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.restarts = 0
+        self.missed = 0
+
+    def accept(self, seq: int) -> int:
+        if self.last is None:
+            self.last = seq
+            return 0
+        if seq == 0 and self.last > 0:
+            self.restarts += 1
+            self.last = 0
+            return 0
+        if seq == self.last:
+            raise WireError("duplicate_seq", f"seq {seq} received twice")
+        if seq < self.last:
+            raise WireError("out_of_order_seq", f"seq {seq} after {self.last}")
+        gap = seq - self.last - 1
+        self.last = seq
+        self.missed += gap
+        return gap
+
+
+class Rejects:
+    """Counts rejected messages per reason and logs them without flooding."""
+
+    def __init__(self, logger: logging.Logger):
+        self.counts: Counter[str] = Counter()
+        self._log = logger
+
+    def add(self, reason: str, detail: str) -> None:
+        self.counts[reason] += 1
+        c = self.counts[reason]
+        if c <= REJECT_LOG_FIRST or c % 1000 == 0:
+            self._log.warning("rejected message #%d (%s): %s", c, reason, detail)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+# -- info (queryable replies) ----------------------------------------------------------
+def info_payload(node: str, bearing_id: str, cfg: BearingConfig, model: dict[str, Any] | None,
+                 stats: dict[str, Any]) -> bytes:
+    """Reply to ``twin/info/<id>``: which node answers, the bearing configuration, model card, live stats."""
+    if node not in NODES:
+        raise TwinError(f"unknown node {node!r}")
+    doc = {"schema": f"twin.info.v{VERSION}", "node": node, "bearing_id": check_bearing_id(bearing_id),
+           "config": cfg.to_dict(), "model": model, "stats": stats}
+    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
+
+
+def decode_info(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:
+    doc = _parse(payload)
+    if doc.get("schema") != f"twin.info.v{VERSION}" or doc.get("node") not in NODES:
+        raise WireError("unknown_schema", f"not a twin.info.v{VERSION} reply: schema {doc.get('schema')!r}")
+    BearingConfig.from_dict(doc.get("config"))
+    return doc
+
+
+# -- JSON Schema documents (the files in twin/schemas/ are generated from these) ---------
+SCHEMA_DIR = Path(__file__).with_name("schemas")
+
+
+def _array_schema(shape: str, unit: str, text: str) -> dict[str, Any]:
+    num = {"type": "number"}
+    pair = {"type": "array", "items": num, "minItems": 2, "maxItems": 2}
+    row = {"type": "array", "items": num, "minItems": 3, "maxItems": MAX_ROLLERS}
+    rows = {
+        "n2": pair,
+        "nz": row,
+        "nz2": {"type": "array", "items": pair, "minItems": 3, "maxItems": MAX_ROLLERS},
+    }
+    desc = f"{text}; {_SHAPE_DOC[shape]}, {unit}"
+    if shape == "z":
+        return {**row, "description": desc}
+    return {"type": "array", "items": rows[shape], "minItems": 1, "maxItems": MAX_BLOCK_SAMPLES, "description": desc}
+
+
+def json_schema(kind: str) -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of one message kind, or of ``info``."""
+    if kind == "info":
+        props = {
+            "schema": {"const": f"twin.info.v{VERSION}"},
+            "node": {"enum": list(NODES), "description": "which node answered"},
+            "bearing_id": {"type": "string", "pattern": _ID_RE.pattern},
+            "config": {"type": "object", "description": "the BearingConfig (SI units)"},
+            "model": {"type": ["object", "null"], "description": "model card of the estimator (infer node)"},
+            "stats": {"type": "object", "description": "live counters of the node"},
+        }
+        return {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": f"twin.info.v{VERSION}",
+                "title": "reply of the twin/info/<bearing_id> queryable", "type": "object",
+                "properties": props, "required": list(props), "additionalProperties": False}
+    props: dict[str, Any] = {
+        "schema": {"const": schema_id(kind)},
+        "bearing_id": {"type": "string", "pattern": _ID_RE.pattern},
+        "seq": {"type": "integer", "minimum": 0, "description": "block counter; 0 at (re)start of the stream"},
+        "t0": {"type": "number", "description": "time of the first sample, s"},
+        "dt": {"type": "number", "exclusiveMinimum": 0, "description": "sample period, s"},
+        "n": {"type": "integer", "minimum": 1, "maximum": MAX_BLOCK_SAMPLES,
+              "description": "samples in the block (rows of every n x ... array)"},
+        "sent": {"type": "number", "description": "optional wall-clock publish time, s since the UNIX epoch"},
+    }
+    if kind in PREDICTION_KINDS:
+        props["model"] = {"type": "string", "minLength": 1, "maxLength": 200, "description": "id of the model"}
+    for name, spec in ARRAYS[kind].items():
+        props[name] = _array_schema(*spec)
+    required = [*_HEADER, *ARRAYS[kind], *(("model",) if kind in PREDICTION_KINDS else ())]
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": schema_id(kind),
+            "title": f"{kind} block on twin/{kind}/<bearing_id>", "type": "object", "properties": props,
+            "required": required, "additionalProperties": False,
+            "description": "JSON numbers must be finite; every n x ... array has n rows and Z is the "
+                           "bearing's roller count (checked by the receiver, not expressible here)."}
+
+
+def schema_files() -> dict[str, str]:
+    """File name -> text of every schema file as it must appear in twin/schemas/."""
+    kinds = (*KINDS, "info")
+    return {f"twin.{k}.v{VERSION}.json": json.dumps(json_schema(k), indent=2) + "\n" for k in kinds}

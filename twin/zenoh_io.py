@@ -1,0 +1,188 @@
+"""Zenoh plumbing shared by every node: configuration from flags, reliable publishers, inboxes.
+
+Kept apart from the physics and wire layers so those never import zenoh. Defaults work on one
+host with no flags: a peer that connects to the router ``twin up`` (or the compose ``zenoh``
+service) runs on ``tcp/127.0.0.1:7447``, with multicast scouting off so nothing leaves the host
+unless a ``--zenoh-config`` file says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import re
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from twin import wire
+from twin.errors import TwinError
+
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+_ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+log = logging.getLogger("twin.zenoh")
+
+
+def endpoint(text: str) -> str:
+    """argparse type for a Zenoh endpoint such as ``tcp/127.0.0.1:7447``."""
+    if not _ENDPOINT_RE.match(text):
+        raise argparse.ArgumentTypeError(f"not a Zenoh endpoint (PROTOCOL/ADDRESS, e.g. {DEFAULT_ENDPOINT}): {text!r}")
+    return text
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How a node joins the Zenoh network.
+
+    ``config_file`` is a full Zenoh JSON5 configuration (TLS, auth, ACL ...); ``connect`` and
+    ``listen`` override its endpoints. Without a file or endpoints the node connects to
+    :data:`DEFAULT_ENDPOINT`.
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: Path | None = None
+
+
+def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--connect", type=endpoint, action="append", default=[], metavar="ENDPOINT",
+                   help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT} without a config file)")
+    g.add_argument("--listen", type=endpoint, action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, repeatable (default: none for peers)")
+    g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="full Zenoh configuration (JSON5); --connect/--listen override its endpoints")
+    g.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode (default peer)")
+
+
+def options_from_args(args: argparse.Namespace) -> ZenohOptions:
+    return ZenohOptions(mode=args.mode, connect=tuple(args.connect), listen=tuple(args.listen),
+                        config_file=args.zenoh_config)
+
+
+def _insert(cfg: zenoh.Config, path: str, value: Any) -> None:
+    try:
+        cfg.insert_json5(path, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise TwinError(f"invalid Zenoh setting {path} = {value!r}: {exc}") from exc
+
+
+def build_config(opts: ZenohOptions) -> zenoh.Config:
+    """A zenoh.Config from the options (see :class:`ZenohOptions`)."""
+    if opts.config_file is not None:
+        path = Path(opts.config_file)
+        if not path.is_file():
+            raise TwinError(f"Zenoh configuration file not found: {path}")
+        try:
+            cfg = zenoh.Config.from_file(str(path))
+        except (zenoh.ZError, ValueError, OSError) as exc:
+            raise TwinError(f"invalid Zenoh configuration {path}: {exc}") from exc
+    else:
+        cfg = zenoh.Config()
+        _insert(cfg, "mode", opts.mode)
+        _insert(cfg, "scouting/multicast/enabled", False)
+        if not opts.connect and opts.mode != "router":
+            _insert(cfg, "connect/endpoints", [DEFAULT_ENDPOINT])
+    if opts.config_file is not None and opts.mode != "peer":
+        _insert(cfg, "mode", opts.mode)
+    if opts.connect:
+        _insert(cfg, "connect/endpoints", list(opts.connect))
+    if opts.listen:
+        _insert(cfg, "listen/endpoints", list(opts.listen))
+    return cfg
+
+
+def open_session(opts: ZenohOptions) -> zenoh.Session:
+    """Open a session; a peer opens even when the router is not up yet and connects when it is."""
+    try:
+        return zenoh.open(build_config(opts))
+    except zenoh.ZError as exc:
+        raise TwinError(f"cannot open a Zenoh session ({opts.mode}): {exc}") from exc
+
+
+def router_options(port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> ZenohOptions:
+    """A router listening on ``tcp/<host>:<port>`` (what ``twin up`` runs in place of zenohd)."""
+    return ZenohOptions(mode="router", listen=(f"tcp/{host}:{port}",))
+
+
+def reliable_publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher:
+    """JSON publisher that blocks instead of dropping when the network is congested."""
+    return session.declare_publisher(key_expr, encoding=zenoh.Encoding.APPLICATION_JSON,
+                                     congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+class Inbox:
+    """A subscription drained by polling, so a node's loop can also watch its stop flag.
+
+    The FIFO channel blocks Zenoh's receive side when full, which propagates back-pressure to
+    BLOCK publishers instead of dropping samples.
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, idle_sleep: float = 0.0005):
+        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        self._idle = idle_sleep
+
+    def get(self, timeout: float) -> zenoh.Sample | None:
+        """Next sample, or None after ``timeout`` seconds without one."""
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self._sub.try_recv()
+            if s is not None or time.monotonic() >= deadline:
+                return s
+            time.sleep(self._idle)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def serve_info(session: zenoh.Session, bearing_id: str, reply: Callable[[], bytes]) -> zenoh.Queryable:
+    """Answer ``twin/info/<bearing_id>`` with ``reply()`` (a :func:`twin.wire.info_payload`)."""
+    k = wire.key("info", bearing_id)
+
+    def on_query(q: zenoh.Query) -> None:
+        try:
+            q.reply(k, reply(), encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:  # a failing reply must not kill Zenoh's callback thread
+            log.warning("info reply failed: %s", exc)
+
+    return session.declare_queryable(k, on_query)
+
+
+def query_info(session: zenoh.Session, bearing_id: str, timeout: float = 1.0) -> dict[str, dict[str, Any]]:
+    """Every node's reply to ``twin/info/<bearing_id>``, by node name; bad replies are skipped."""
+    out = {}
+    replies = session.get(wire.key("info", bearing_id), target=zenoh.QueryTarget.ALL,
+                          consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
+    for r in replies:
+        if r.ok is None:
+            continue
+        try:
+            doc = wire.decode_info(r.ok.payload.to_bytes())
+        except TwinError as exc:
+            log.warning("ignoring bad info reply: %s", exc)
+            continue
+        out[doc["node"]] = doc
+    return out
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, so nodes finish their block, flush and close."""
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: Any) -> None:
+        log.info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop

@@ -1,0 +1,48 @@
+"""``twin-viz`` / ``python -m viz``: the Rerun recorder node."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from twin import node_cli, zenoh_io
+from viz.node import RecorderNode
+from viz.recorder import Recorder
+
+DEFAULT_RECORDING = Path("recordings/twin.rrd")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = node_cli.node_parser("twin-viz", "Record truth and GNN estimates of one bearing (twin/*/<id>) to a Rerun "
+                                         ".rrd file with a ready layout; optionally stream to a live viewer.")
+    p.add_argument("--record", type=Path, default=DEFAULT_RECORDING, metavar="PATH",
+                   help=f"Rerun recording to write (default {DEFAULT_RECORDING})")
+    p.add_argument("--no-record", action="store_true", help="write no file (needs --viewer or --spawn)")
+    p.add_argument("--viewer", default=None, metavar="URL",
+                   help="also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--spawn", action="store_true", help="also start a local Rerun viewer and stream to it")
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.no_record and not (args.viewer or args.spawn):
+        build_parser().error("--no-record needs --viewer or --spawn")
+    cfg = node_cli.bearing_config(args)
+    if not args.no_record and args.record.suffix != ".rrd":
+        build_parser().error(f"--record must end in .rrd, got {args.record}")
+    stop = zenoh_io.stop_on_signals()
+    recorder = Recorder(cfg, args.bearing_id, None if args.no_record else args.record, viewer=args.viewer,
+                        spawn=args.spawn)
+    with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
+        RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return node_cli.run_main("twin-viz", build_parser(), _run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

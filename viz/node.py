@@ -1,0 +1,76 @@
+"""The recorder node: every data stream of one bearing into a Rerun recording."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from twin import wire, zenoh_io
+from twin.config import BearingConfig
+from viz.recorder import Recorder
+
+log = logging.getLogger("twin.viz")
+
+
+class RecorderNode:
+    """Subscribes to ``twin/*/<id>``, validates each message and hands it to the :class:`Recorder`."""
+
+    def __init__(self, session: zenoh.Session, cfg: BearingConfig, recorder: Recorder,
+                 bearing_id: str = wire.DEFAULT_BEARING_ID, stats_period: float = 5.0):
+        self.session, self.cfg, self.recorder, self.bearing_id = session, cfg, recorder, bearing_id
+        self.stats_period = stats_period
+        self.rejects = wire.Rejects(log)
+        self._lock = threading.Lock()
+        self.started = time.time()
+
+    def stats(self) -> dict[str, Any]:
+        with self._lock:
+            return {**self.recorder.stats(), "rejected": dict(self.rejects.counts),
+                    "rejected_total": self.rejects.total, "uptime_s": time.time() - self.started}
+
+    def _info(self) -> bytes:
+        return wire.info_payload("viz", self.bearing_id, self.cfg, None, self.stats())
+
+    def handle(self, key_expr: str, payload: bytes) -> bool:
+        """Record one received sample; False (counted and logged) when it breaks the contract."""
+        try:
+            msg = wire.decode(payload, kind=wire.kind_of_key(key_expr), n_rollers=self.cfg.n_rollers,
+                              bearing_id=self.bearing_id)
+        except wire.WireError as exc:
+            with self._lock:
+                self.rejects.add(exc.reason, f"{key_expr}: {exc}")
+            return False
+        with self._lock:
+            self.recorder.add(msg)
+        return True
+
+    def run(self, stop: threading.Event) -> None:
+        """Record until ``stop`` is set, then flush and close the recording."""
+        bid = self.bearing_id
+        inbox = zenoh_io.Inbox(self.session, wire.data_selector(bid))
+        token = self.session.liveliness().declare_token(wire.liveliness_key("viz", bid))
+        info = zenoh_io.serve_info(self.session, bid, self._info)
+        log.info("recording %s to %s", wire.data_selector(bid), self.recorder.path)
+        next_stats = time.monotonic() + self.stats_period
+        try:
+            while not stop.is_set():
+                sample = inbox.get(timeout=0.1)
+                if sample is not None:
+                    self.handle(str(sample.key_expr), sample.payload.to_bytes())
+                if time.monotonic() >= next_stats:
+                    next_stats += self.stats_period
+                    st = self.stats()
+                    log.info("blocks %s, paired %d, unpaired %d, missed %s, median error %s %%, rejected %d",
+                             st["blocks"], st["paired"], st["unpaired"], st["missed_blocks"],
+                             st["error_median_loaded_pct"], st["rejected_total"])
+        finally:
+            info.undeclare()
+            token.undeclare()
+            inbox.close()
+            with self._lock:
+                self.recorder.close()
+            log.info("closed recording %s: %s", self.recorder.path, self.recorder.stats())
