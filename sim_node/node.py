@@ -80,7 +80,7 @@ class SimNode:
 
     def stats(self) -> dict[str, Any]:
         with self._lock:
-            return {"blocks": self.seq, "samples": self.seq * self.s.block, "sim_time": self.sim.sample *
+            return {"blocks": self.seq, "samples": self.seq * self.s.block, "sim_time": self.seq * self.s.block *
                     self.cfg.sample_period, "lag_s": self.lag, "speed": self.s.speed, "block": self.s.block,
                     "sample_rate": 1.0 / self.cfg.sample_period, "scenario": self.s.scenario,
                     "uptime_s": time.time() - self.started}

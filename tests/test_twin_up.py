@@ -1,0 +1,76 @@
+"""End to end: `twin up` as real processes, an outside Zenoh client, and the recording read back."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import zenoh
+from livehelp import free_port
+from test_live import rrd_rows
+
+from twin import wire
+
+RATE, BLOCK, DURATION = 1000, 50, 3.0
+
+
+def open_client(endpoint: str, timeout: float = 30.0) -> zenoh.Session:
+    """An outside client: plain zenoh, client mode, retrying until the router is up."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(cfg)
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def test_twin_up_end_to_end(tmp_path):
+    port = free_port()
+    rrd = tmp_path / "up.rrd"
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--duration", str(DURATION), "--port", str(port),
+           "--record", str(rrd), "--sample-rate", str(RATE), "--block", str(BLOCK)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        client = open_client(f"tcp/127.0.0.1:{port}")
+        try:
+            sub = client.declare_subscriber("twin/roller_loads/b0", zenoh.handlers.FifoChannel(10000))
+            out, err = proc.communicate(timeout=150)
+            received = []
+            while (s := sub.try_recv()) is not None:
+                received.append(wire.decode(s.payload.to_bytes(), kind="roller_loads", n_rollers=15))
+        finally:
+            client.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, f"twin up failed:\n{out}\n{err}"
+    blocks = round(DURATION * RATE / BLOCK)
+    assert "recorded" in out and f"recorded {blocks:>6d} missed 0" in out
+    assert [m.seq for m in received] == list(range(blocks))
+    assert {m.model for m in received} == {received[0].model} and received[0].model.startswith("gnn-")
+    # the recording holds truth and prediction for every sample of every roller, and a blueprint
+    t_expected = np.arange(blocks * BLOCK) / RATE
+    for j in range(15):
+        for series in ("truth", "pred"):
+            np.testing.assert_allclose(rrd_rows(rrd, f"rollers/r{j:02d}/{series}"), t_expected, atol=1e-9)
+    for ring in ("inner", "outer"):
+        assert len(rrd_rows(rrd, f"rings/{ring}/truth")) == len(rrd_rows(rrd, f"rings/{ring}/pred")) == blocks * BLOCK
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(rrd).blueprints()) == 1
+    # the live error matches the model's accuracy on this stream
+    err = [float(line.split("error ")[1].split(" %")[0]) for line in out.splitlines() if "error " in line
+           and "error -" not in line]
+    assert err and max(err) < 5.0

@@ -1,0 +1,202 @@
+"""``twin up``: the whole live twin on one machine: a Zenoh router and the three nodes as processes.
+
+The router is a Python Zenoh session in router mode (there is no zenohd on PyPI); outside clients
+connect to it like to zenohd. The simulator starts only once the inference and recorder nodes
+answer on ``twin/info/<id>``, so every published block is recorded; on shutdown the simulator
+stops first and the others drain before they are told to stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from sim_node.node import DEFAULT_BLOCK, DEFAULT_SAMPLE_RATE
+from twin import zenoh_io
+from twin.commands._args import nonneg_float, positive_float, positive_int
+from twin.errors import TwinError
+from twin.node_cli import bearing_id
+from twin.profiles import PROFILES
+
+READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
+DRAIN_TIMEOUT = 15.0
+STOP_TIMEOUT = 20.0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("up", help="run the live twin: Zenoh router, simulator, inference and recorder",
+                       description="Start a Zenoh router on tcp/127.0.0.1:PORT and the simulator, inference and "
+                                   "recorder nodes as processes; print a live summary; stop cleanly on Ctrl-C, "
+                                   "SIGTERM or after --duration, leaving a Rerun recording.")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                   help="simulated seconds to run (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--record", type=Path, default=Path("recordings/twin.rrd"), metavar="PATH",
+                   help="Rerun recording to write (default recordings/twin.rrd)")
+    p.add_argument("--port", type=positive_int, default=zenoh_io.DEFAULT_PORT,
+                   help=f"router TCP port on 127.0.0.1 (default {zenoh_io.DEFAULT_PORT})")
+    p.add_argument("--bearing-id", type=bearing_id, default="b0", help="bearing id (default b0)")
+    p.add_argument("--scenario", choices=PROFILES, default="paper", help="load scenario (default paper, repeated)")
+    p.add_argument("--load", type=nonneg_float, default=13000.0, metavar="F0", help="load F0 in N (default 13000)")
+    p.add_argument("--sample-rate", type=positive_float, default=DEFAULT_SAMPLE_RATE, metavar="HZ",
+                   help=f"samples per simulated second (default {DEFAULT_SAMPLE_RATE:g})")
+    p.add_argument("--block", type=positive_int, default=DEFAULT_BLOCK, metavar="N",
+                   help=f"samples per message (default {DEFAULT_BLOCK})")
+    p.add_argument("--speed", type=nonneg_float, default=1.0, help="1 = real time, 0 = as fast as possible")
+    p.add_argument("--model", default="default", help="model for the inference node (default: shipped model)")
+    p.add_argument("--rollers", "-Z", type=positive_int, default=None, help="number of rollers (default 15)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="bearing configuration TOML")
+    p.add_argument("--viewer", action="store_true", help="also spawn a live Rerun viewer")
+    p.add_argument("--summary-period", type=positive_float, default=1.0, metavar="S",
+                   help="seconds between summary lines (default 1)")
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="warning",
+                   help="log level of the nodes (default warning)")
+    p.set_defaults(func=run)
+
+
+def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
+    cmd = [sys.executable, "-m", module, "--connect", endpoint, "--bearing-id", args.bearing_id,
+           "--log-level", args.log_level]
+    if args.rollers is not None:
+        cmd += ["--rollers", str(args.rollers)]
+    if args.config is not None:
+        cmd += ["--config", str(args.config)]
+    return [*cmd, *extra]
+
+
+def _fmt(info: dict[str, dict[str, Any]]) -> str:
+    parts = []
+    if "sim" in info:
+        s = info["sim"]["stats"]
+        parts.append(f"sim {s['sim_time']:7.2f} s {s['samples']:>8d} samples lag {s['lag_s'] * 1e3:5.1f} ms")
+    if "infer" in info:
+        s = info["infer"]["stats"]
+        parts.append(f"infer {s['blocks']:>6d} blocks {s['graphs_per_s']:6.0f} graphs/s "
+                     f"latency p50 {s['lag_p50_s'] * 1e3:5.1f} p99 {s['lag_p99_s'] * 1e3:5.1f} ms "
+                     f"rejected {s['rejected_total']}")
+    if "viz" in info:
+        s = info["viz"]["stats"]
+        err = s["error_median_loaded_pct"]
+        missed = sum(s["missed_blocks"].values())
+        parts.append(f"recorded {s['paired']:>6d} missed {missed} error {'-' if err is None else f'{err:.2f}'} %")
+    return " | ".join(parts) if parts else "(no node answers yet)"
+
+
+class Twin:
+    """The router session plus the node processes, with orderly start and stop."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.endpoint = f"tcp/127.0.0.1:{args.port}"
+        self.procs: dict[str, subprocess.Popen] = {}
+        try:
+            self.router = zenoh.open(zenoh_io.build_config(zenoh_io.router_options(args.port)))
+        except zenoh.ZError as exc:
+            raise TwinError(f"cannot start the Zenoh router on {self.endpoint} (port in use?): {exc}") from exc
+
+    def spawn(self, name: str, cmd: list[str]) -> None:
+        # own session: Ctrl-C reaches only `twin up`, which stops the nodes in order
+        self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def info(self) -> dict[str, dict[str, Any]]:
+        return zenoh_io.query_info(self.router, self.args.bearing_id, timeout=0.5)
+
+    def check_alive(self) -> None:
+        for name, p in self.procs.items():
+            if name != "sim" and p.poll() is not None:
+                raise TwinError(f"the {name} node exited with status {p.returncode} (see its messages above)")
+
+    def wait_ready(self, names: set[str], stop: Any) -> None:
+        deadline = time.monotonic() + READY_TIMEOUT
+        while True:
+            if stop.is_set():
+                raise KeyboardInterrupt
+            self.check_alive()
+            if names <= set(self.info()):
+                return
+            if time.monotonic() > deadline:
+                raise TwinError(f"nodes {sorted(names)} did not come up within {READY_TIMEOUT:.0f} s")
+            time.sleep(0.2)
+
+    def drain(self) -> dict[str, dict[str, Any]]:
+        """Wait until the recorder has paired every state block it received (or a timeout)."""
+        deadline = time.monotonic() + DRAIN_TIMEOUT
+        last: tuple = ()
+        info: dict[str, dict[str, Any]] = {}
+        while time.monotonic() < deadline:
+            info = self.info()
+            if "viz" not in info:
+                break
+            v = info["viz"]["stats"]
+            now = (v["blocks"].get("state", 0), v["paired"])
+            if now[0] == now[1] and now == last:
+                break
+            last = now
+            time.sleep(0.3)
+        return info
+
+    def stop_proc(self, name: str) -> int | None:
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(STOP_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                print(f"twin up: {name} node did not stop in {STOP_TIMEOUT:.0f} s; killing it", file=sys.stderr)
+                p.kill()
+                p.wait()
+        return p.returncode
+
+    def close(self) -> dict[str, int | None]:
+        codes = {name: self.stop_proc(name) for name in ("sim", "infer", "viz")}
+        self.router.close()
+        return codes
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.record.suffix != ".rrd":
+        raise TwinError(f"--record must end in .rrd, got {args.record}")
+    stop = zenoh_io.stop_on_signals()
+    twin = Twin(args)
+    codes: dict[str, int | None] = {}
+    final: dict[str, dict[str, Any]] = {}
+    try:
+        ep = twin.endpoint
+        print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
+        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model))
+        viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else [])]
+        twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
+        twin.wait_ready({"infer", "viz"}, stop)
+        sim_extra = ["--scenario", args.scenario, "--load", str(args.load), "--sample-rate", str(args.sample_rate),
+                     "--block", str(args.block), "--speed", str(args.speed)]
+        if args.duration is not None:
+            sim_extra += ["--duration", str(args.duration)]
+        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_extra))
+        print(f"twin up: nodes ready; streaming {args.sample_rate:g} Hz in blocks of {args.block} "
+              f"(subscribe to twin/roller_loads/{args.bearing_id} on {ep}); Ctrl-C to stop", flush=True)
+        t0 = time.monotonic()
+        while not stop.wait(args.summary_period):
+            twin.check_alive()
+            print(f"[{time.monotonic() - t0:6.1f} s] {_fmt(twin.info())}", flush=True)
+            if twin.procs["sim"].poll() is not None:
+                break
+        if twin.procs["sim"].poll() is None:
+            twin.stop_proc("sim")
+        final = twin.drain()
+    finally:
+        codes = twin.close()
+    print(f"twin up: final: {_fmt(final)}")
+    print(f"twin up: recording written to {args.record}")
+    failed = {k: c for k, c in codes.items() if c not in (0, None)}
+    if failed:
+        print(f"twin up: error: node(s) exited with status {failed}", file=sys.stderr)
+        return 1
+    return 0
