@@ -9,7 +9,9 @@
   edge decoder output (a log-space correction) and ``p`` a learned exponent, so there is no force
   without overlap and loads extrapolate as a power law instead of an MLP's flat tail. A ring's net
   force is the sum of its incoming contact forces plus a learned ground term (linear in the node
-  features plus the node decoder) plus the external force, so load steps show up in the ring forces.
+  features, a spring-damper fitted by least squares on the training data, plus the node decoder's
+  residual scaled to what that fit leaves unexplained) plus the external force, so load steps and
+  transients show up in the ring forces.
 
 Both enforce Newton's third law by averaging each edge with its reverse (the two directions of a
 pair give opposite forces). :class:`BearingEstimator` is the stable API the live inference node uses.
@@ -88,8 +90,10 @@ class Normalization:
     load_scale: float
     #: N, net-force scale per node type (roller: load_scale, since its truth is zero; rings: RMS)
     node_force_scale: tuple[float, float, float]
-    #: N, RMS ground force (spring + damper) per node type
+    #: N, RMS of what the linear ground fit leaves unexplained, per node type (scale of the learned residual)
     ground_scale: tuple[float, float, float]
+    #: least-squares ground force of each ring, F = [x, y, vx, vy] @ W: inner W (4x2) then outer W, row-major
+    ground_coeffs: tuple[float, ...]
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Normalization:
@@ -102,6 +106,8 @@ class Normalization:
                 *out.ground_scale]
         if not all(math.isfinite(v) and v > 0 for v in flat):
             raise TwinError("bad normalisation statistics in model file: scales must be finite and > 0")
+        if len(out.ground_coeffs) != 16 or not all(math.isfinite(v) for v in out.ground_coeffs):
+            raise TwinError("bad normalisation statistics in model file: ground_coeffs must be 16 finite numbers")
         return out
 
 
@@ -113,7 +119,10 @@ def _rms(x: torch.Tensor, floor: float) -> float:
 def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor]]) -> Normalization:
     """Statistics pooled over representative training graphs (any mix of Z) and their targets:
     ``samples`` holds (graphs, edge forces (B, E, 2), node forces (B, N, 2)) per roller count."""
-    rings, edges, loads, node_f, ground_f, edge_f = [], [], [], {t: [] for t in range(3)}, {t: [] for t in range(3)}, []
+    rings, edges, loads, edge_f = [], [], [], []
+    node_f: dict[int, list[torch.Tensor]] = {t: [] for t in range(3)}
+    ground_f: dict[int, list[torch.Tensor]] = {t: [] for t in range(3)}
+    ring_state: dict[int, list[torch.Tensor]] = {t: [] for t in range(3)}
     for g, ef, nf in samples:
         topo = g.topo
         rings.append(g.nodes[:, topo.n_rollers:, :].reshape(-1, NODE_FEATURES))
@@ -127,6 +136,7 @@ def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor
         for t in range(3):
             node_f[t].append(nf[:, nt == t].reshape(-1, 2))
             ground_f[t].append(ground[:, nt == t].reshape(-1, 2))
+            ring_state[t].append(g.nodes[:, nt == t, 0:4].reshape(-1, 4))
     r, e, q = torch.cat(rings), torch.cat(edges), torch.cat(loads)
     node_std = [1.0] * NODE_FEATURES
     for lo, floor in ((0, 1e-9), (2, 1e-9), (4, 1e-6)):
@@ -140,9 +150,16 @@ def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor
         edge_mean, edge_std = [0.0, 0.0], [s, s]
     load_scale = float(q.mean()) if q.numel() else 1.0
     nfs = [load_scale] + [_rms(torch.cat(node_f[t]), 1e-3) for t in (1, 2)]
-    gs = [load_scale] + [_rms(torch.cat(ground_f[t]), 1e-3) for t in (1, 2)]
+    coeffs, gs = [], [load_scale]
+    for t in (1, 2):  # linear spring-damper per ring, least squares on physically scaled columns
+        a, b = torch.cat(ring_state[t]), torch.cat(ground_f[t])
+        col = torch.tensor([node_std[0]] * 2 + [node_std[2]] * 2, dtype=torch.float64)
+        w = torch.linalg.lstsq(a / col, b).solution / col[:, None]
+        coeffs += w.flatten().tolist()
+        gs.append(_rms(b - a @ w, 1e-3 * _rms(b, 1.0)))
     return Normalization((0.0,) * NODE_FEATURES, tuple(node_std), tuple(edge_mean), tuple(edge_std),
-                         _rms(torch.cat(edge_f), 1e-3), load_scale, (nfs[0], nfs[1], nfs[2]), (gs[0], gs[1], gs[2]))
+                         _rms(torch.cat(edge_f), 1e-3), load_scale, (nfs[0], nfs[1], nfs[2]), (gs[0], gs[1], gs[2]),
+                         tuple(coeffs))
 
 
 def _incoming(topo: Topology, edge_force: torch.Tensor) -> torch.Tensor:
@@ -171,7 +188,8 @@ class LearnedBearingModel(nn.Module):
             mlp_layers=spec.mlp_layers, blocks=spec.blocks, edge_out=1 if power else 2, node_out=2))
         if power:
             self.exponent = nn.Parameter(torch.tensor(1.0))
-            self.ground = nn.Linear(NODE_FEATURES, 2)
+            nn.init.zeros_(self.gnn.node_decoder[-1].weight)  # the ground residual starts at zero
+            nn.init.zeros_(self.gnn.node_decoder[-1].bias)
         f64 = torch.float64
         self.register_buffer("node_mean", torch.tensor(norm.node_mean, dtype=f64), persistent=False)
         self.register_buffer("node_std", torch.tensor(norm.node_std, dtype=f64), persistent=False)
@@ -179,6 +197,8 @@ class LearnedBearingModel(nn.Module):
         self.register_buffer("edge_std", torch.tensor(norm.edge_std, dtype=f64), persistent=False)
         self.register_buffer("node_force_scale", torch.tensor(norm.node_force_scale), persistent=False)
         self.register_buffer("ground_scale", torch.tensor(norm.ground_scale), persistent=False)
+        self.register_buffer("ground_coeffs", torch.tensor(norm.ground_coeffs, dtype=f64).reshape(2, 4, 2),
+                             persistent=False)
 
     def forward(self, g: GraphBatch) -> ModelOutput:
         topo = g.topo
@@ -203,9 +223,12 @@ class LearnedBearingModel(nn.Module):
         q = 0.5 * (q + q[:, reverse])  # both directions of a pair carry the same normal load
         log_loads = torch.log(torch.where(loaded, q, torch.ones_like(q)))
         f = q[..., None] * normals
-        ring = (node_type > 0).float()[:, None]
-        ground = (self.ground(x) + node_out) * self.ground_scale[node_type][:, None] * ring
-        node_forces = _incoming(topo, f) + ground
+        # ground: fitted linear spring-damper of each ring (float64) plus the learned residual
+        z = topo.n_rollers
+        lin = torch.einsum("brk,rkc->brc", g.nodes[:, z:, 0:4], self.ground_coeffs).float()
+        node_forces = _incoming(topo, f)
+        residual = node_out[:, z:] * self.ground_scale[1:][:, None]
+        node_forces[:, z:] = node_forces[:, z:] + lin + residual
         node_forces[:, topo.outer] = node_forces[:, topo.outer] + g.f_ext.float()
         return ModelOutput(f, node_forces, q, log_loads)
 

@@ -222,8 +222,9 @@ def load_errors(pred: np.ndarray, truth: np.ndarray, loaded_frac: float = 0.01) 
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, progress: bool = True):
+    def __init__(self, cfg: TrainConfig, progress: bool = True, command: str = ""):
         self.cfg = cfg
+        self.command = command
         self.progress = progress
         self.out = Path(cfg.out)
 
@@ -317,7 +318,7 @@ class Trainer:
         self.step, self.best, self.history = int(meta["step"]), float(meta["best"]), list(meta["history"])
 
     def card(self, wall: float) -> dict[str, Any]:
-        return {"model": asdict(self.cfg.model), "train_config": self.cfg.to_dict(),
+        return {"model": asdict(self.cfg.model), "train_config": self.cfg.to_dict(), "train_command": self.command,
                 "training_data": {"dataset": str(self.cfg.data), "trajectories": self.used["train"],
                                   "validation": self.used["val"], "augmentation": asdict(self.cfg.augment),
                                   "augmentation_samples": self.n_aug,

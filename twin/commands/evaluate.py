@@ -1,0 +1,59 @@
+"""``twin evaluate``: metrics JSON and the paper's figures for a trained model."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from twin.errors import TwinError
+from twin.evaluation import evaluate, test_trajectory, write_model_card
+from twin.learned_model import BearingEstimator
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="evaluate a trained model against the physics",
+                       description="Compare a model with the simulator on the data set's test trajectory "
+                                   "(Z = 15, 13 kN), on unseen Z = 12, 18 and F0 = 3, 30 kN (simulated on the fly) "
+                                   "and on the displacement sweep; write metrics.json and PNG figures.")
+    p.add_argument("--model", default="default", help="model directory, or 'default' for the shipped model")
+    p.add_argument("--data", type=Path, required=True, help="data set directory with the test trajectory")
+    p.add_argument("--out", type=Path, required=True, help="report directory")
+    p.add_argument("--write-card", action="store_true",
+                   help="store the metrics in the model's model.json card and (re)write its MODEL_CARD.md")
+    p.add_argument("--compare", action="append", default=[], metavar="LABEL=METRICS.json",
+                   help="with --write-card: add another model's metrics.json as a column of the card's table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    est = BearingEstimator.load(args.model)
+    m = evaluate(est, test_trajectory(args.data), args.out)
+    t, s = m["test"], m["sweep"]
+    print(f"{est.model_id} on Z={t['n_rollers']}, {t['load_N']:.0f} N: loaded-roller error median "
+          f"{t['loaded_median_pct']:.3f} %, p99 {t['loaded_p99_pct']:.3f} %, "
+          f"sample 1 max {t['sample1_max_pct']:.3f} %; "
+          f"unloaded max {t['unloaded_max_pct']:.3g} % of max; ring force RMSE <= "
+          f"{t['ring_force_rmse_pct_of_range_max']:.2f} % of range; sweep max deviation "
+          f"{s['max_dev_pct_of_peak']:.3f} % of peak")
+    for case, v in m["generalisation"].items():
+        if isinstance(v, dict):
+            print(f"  unseen {case}: median {v['loaded_median_pct']:.3f} %, p99 {v['loaded_p99_pct']:.3f} %")
+    failed = [k for k, g in m["goals"].items() if not g["pass"]]
+    print("all accuracy goals met" if not failed else f"goals missed: {', '.join(failed)}")
+    if args.write_card:
+        others = {}
+        for item in args.compare:
+            label, sep, path = item.partition("=")
+            if not sep:
+                raise TwinError(f"--compare expects LABEL=METRICS.json, got {item!r}")
+            try:
+                others[label] = json.loads(Path(path).read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError) as exc:
+                raise TwinError(f"cannot read metrics {path}: {exc}") from exc
+        path = write_model_card(args.model, m, others)
+        print(f"updated model card {path}")
+    print(f"wrote {Path(args.out) / 'metrics.json'} and figures")
+    (Path(args.out) / "summary.json").write_text(json.dumps({"model_id": est.model_id, "goals": m["goals"]},
+                                                            indent=2) + "\n", encoding="utf-8")
+    return 0

@@ -1,0 +1,44 @@
+"""``twin predict``: roller loads and ring forces for a trajectory's states."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twin.errors import TwinError
+from twin.learned_model import BearingEstimator
+from twin.trajectory import STATE_KEYS, load_state_arrays
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("predict", help="estimate roller loads from ring states with a trained model",
+                       description="Read the state arrays of a simulator .npz (ir_pos, ir_vel, or_pos, or_vel, "
+                                   "f_ext, roller_angles, config; truth arrays not needed) and write roller_loads "
+                                   "(T,Z), contact_forces (T,Z,2), ir_force and or_force (T,2), all in N.")
+    p.add_argument("--model", default="default", help="model directory, or 'default' for the shipped model")
+    p.add_argument("--in", dest="inp", type=Path, required=True, metavar="TRAJ.npz", help="input trajectory")
+    p.add_argument("--out", type=Path, required=True, metavar="PRED.npz", help="output predictions")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    est = BearingEstimator.load(args.model)
+    state, cfg = load_state_arrays(args.inp, require=(*STATE_KEYS, "roller_angles"))
+    if not np.allclose(state["roller_angles"], cfg.roller_angles(), rtol=0, atol=1e-12):
+        raise TwinError(f"{args.inp}: roller_angles do not match the configuration's psi_j = -90 deg + 360 deg j/Z")
+    t0 = time.perf_counter()
+    p = est.predict(cfg, *(state[k] for k in STATE_KEYS))
+    wall = time.perf_counter() - t0
+    out = args.out if args.out.suffix == ".npz" else args.out.with_name(args.out.name + ".npz")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(out, roller_loads=p.roller_loads, contact_forces=p.contact_forces, ir_force=p.ir_force,
+             or_force=p.or_force, model=np.array(est.model_id), config=np.array(cfg.to_json()))
+    if not args.quiet:
+        n = len(p.roller_loads)
+        print(f"{est.model_id}: {n} samples of Z={cfg.n_rollers} in {wall:.2f} s ({n / max(wall, 1e-9):.0f} graphs/s)")
+        print(f"wrote {out}")
+    return 0
