@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from twin.errors import TwinError
 
 #: subcommand modules under twin/commands/, in --help order
-COMMANDS = ("up", "simulate", "static", "dataset")
+COMMANDS = ("up", "simulate", "static", "dataset", "train", "evaluate", "predict")
 
 
 def build_parser() -> argparse.ArgumentParser:
