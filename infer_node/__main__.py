@@ -27,8 +27,8 @@ def _run(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, args.threads))
     cfg = node_cli.bearing_config(args)
     est = load_estimator(args.model)
-    stop = zenoh_io.stop_on_signals()
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
+        stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
     return 0
 

@@ -103,9 +103,15 @@ class InferNode:
                 self._latency.append(time.time() - state.sent)
         return out
 
+    def warm_up(self, n: int = 64) -> None:
+        """One throw-away prediction, so the first live block does not pay for lazy initialisation."""
+        z = np.zeros((n, 2))
+        self.est.predict(self.cfg, z, z, z, z, z)
+
     def run(self, stop: threading.Event) -> None:
         """Serve until ``stop`` is set; keeps running while peers or the router come and go."""
         bid = self.bearing_id
+        self.warm_up()
         inbox = zenoh_io.Inbox(self.session, wire.key("state", bid))
         pub_loads = zenoh_io.reliable_publisher(self.session, wire.key("roller_loads", bid))
         pub_rings = zenoh_io.reliable_publisher(self.session, wire.key("ring_forces", bid))

@@ -42,8 +42,8 @@ def _run(args: argparse.Namespace) -> int:
     settings = SimSettings(bearing_id=args.bearing_id, scenario=args.scenario, load=args.load, period=args.period,
                            frequency=args.frequency, speed=args.speed, block=args.block, duration=args.duration,
                            stats_period=args.stats_period)
-    stop = zenoh_io.stop_on_signals()
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
+        stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         SimNode(session, cfg, settings).run(stop)
     return 0
 

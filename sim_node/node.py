@@ -8,6 +8,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from twin import wire, zenoh_io
@@ -18,10 +19,10 @@ from twin.simulator import Simulator
 
 log = logging.getLogger("twin.sim")
 
-#: live-twin defaults, chosen from benchmarks/twin_up_lag.py on the 2-core reference machine
-DEFAULT_SAMPLE_RATE = 5000.0  # Hz
-DEFAULT_BLOCK = 250  # samples per message: 20 messages/s
-DEFAULT_INTEGRATOR_STEP = 2e-6  # s; converged to ~1e-5 relative, half the CPU of 1 us
+#: live-twin defaults, chosen with benchmarks/bench_live.py and bench_inference.py on the 2-core machine
+DEFAULT_SAMPLE_RATE = 1000.0  # Hz
+DEFAULT_BLOCK = 50  # samples per message: 20 messages/s, 50 ms of data each
+DEFAULT_INTEGRATOR_STEP = 2e-6  # s; at 1 kHz loads match a 1 us step to 1e-11, for half the CPU
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class SimNode:
         self.session, self.cfg, self.s = session, cfg, settings
         self.profile = settings.profile(cfg)
         self.sim = Simulator(cfg, max_load=self.profile.max_load())
+        Simulator(cfg).advance(np.zeros((1, 2)))  # JIT / cache load now, not inside the paced loop
         self.seq = 0
         self.lag = 0.0  # s of simulated time the stream is behind wall clock x speed
         self.started = time.time()

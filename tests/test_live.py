@@ -59,7 +59,7 @@ def test_pipeline_every_block_answered_and_recorded(tmp_path):
         assert ld.model == "exact-physics"
         np.testing.assert_allclose(ld["roller_loads"], tr["roller_loads"], rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(rg["or_force"], tr["or_force"], rtol=1e-9, atol=1e-6)
-    assert est.calls == [n] * blocks  # one batch per block
+    assert est.calls == [64] + [n] * blocks  # the warm-up, then one batch per block
     # the recording holds every sample of truth and prediction for every roller
     t_expected = np.arange(blocks * n) * CFG.sample_period
     for j in (0, 7, 14):
@@ -68,3 +68,32 @@ def test_pipeline_every_block_answered_and_recorded(tmp_path):
                                        atol=1e-9)
     assert len(rrd_rows(tmp_path / "t.rrd", "rings/outer/pred")) == blocks * n
     assert len(rrd_rows(tmp_path / "t.rrd", "error/median_loaded_pct")) > 0
+
+
+def test_shipped_model_over_the_wire_matches_truth():
+    """The real estimator behind the node: every block answered, loads within the model's accuracy."""
+    from infer_node.node import load_estimator
+
+    est = load_estimator("default")
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    blocks, n = 60, 50  # 3 s at 1 kHz: the paper profile's F0 -> 2 F0 -> F0 cycle
+    with router(port), session(ep) as s_inf, session(ep) as s_sim, session(ep) as s_cli:
+        inbox = zenoh_io.Inbox(s_cli, "twin/*/b0")
+        infer = InferNode(s_inf, CFG, est)
+        with node_thread(infer.run) as stop:
+            assert wait_for(lambda: "infer" in zenoh_io.query_info(s_cli, "b0", timeout=0.5), timeout=30)
+            SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period)).run(stop)
+            assert wait_for(lambda: infer.stats()["blocks"] == blocks, timeout=30)
+            got = drain(inbox)
+        inbox.close()
+    msgs = [wire.decode(p, kind=wire.kind_of_key(k)) for k, p in got]
+    truth = {m.seq: m for m in msgs if m.kind == "truth"}
+    pred = {m.seq: m for m in msgs if m.kind == "roller_loads"}
+    assert sorted(pred) == sorted(truth) == list(range(blocks))
+    qt = np.concatenate([truth[s]["roller_loads"] for s in range(blocks)])[1:]  # sample 0: at rest, unloaded
+    qp = np.concatenate([pred[s]["roller_loads"] for s in range(blocks)])[1:]
+    loaded = qt > 0.01 * qt.max(axis=1, keepdims=True)
+    err = np.abs(qp - qt)[loaded] / qt[loaded] * 100
+    assert np.median(err) < 2.0 and np.percentile(err, 99) < 10.0
+    assert np.max(np.abs(qp[~loaded])) < 0.02 * qt.max()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,7 +19,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = node_cli.node_parser("twin-viz", "Record truth and GNN estimates of one bearing (twin/*/<id>) to a Rerun "
                                          ".rrd file with a ready layout; optionally stream to a live viewer.")
     p.add_argument("--record", type=Path, default=DEFAULT_RECORDING, metavar="PATH",
-                   help=f"Rerun recording to write (default {DEFAULT_RECORDING})")
+                   help=f"Rerun recording to write (default {DEFAULT_RECORDING}); '{{start}}' in the name becomes "
+                        "the UTC start time, so a restarted recorder never overwrites an earlier file")
     p.add_argument("--no-record", action="store_true", help="write no file (needs --viewer or --spawn)")
     p.add_argument("--viewer", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -32,10 +34,11 @@ def _run(args: argparse.Namespace) -> int:
     cfg = node_cli.bearing_config(args)
     if not args.no_record and args.record.suffix != ".rrd":
         build_parser().error(f"--record must end in .rrd, got {args.record}")
-    stop = zenoh_io.stop_on_signals()
-    recorder = Recorder(cfg, args.bearing_id, None if args.no_record else args.record, viewer=args.viewer,
-                        spawn=args.spawn)
+    path = Path(str(args.record).replace("{start}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())))
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
+        stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
+        recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
+                            spawn=args.spawn)
         RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
     return 0
 

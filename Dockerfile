@@ -1,0 +1,20 @@
+# One image for the three bearing-twin nodes (twin-sim, twin-infer, twin-viz); the router is the
+# official eclipse/zenoh image (see docker-compose.yml).
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    NUMBA_CACHE_DIR=/tmp/numba \
+    RERUN_ANALYTICS=0
+
+WORKDIR /app
+# torch pinned to the CPU build: an unpinned torch pulls a multi-GB CUDA build
+RUN pip install "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu
+COPY pyproject.toml README.md ./
+COPY twin ./twin
+COPY sim_node ./sim_node
+COPY infer_node ./infer_node
+COPY viz ./viz
+RUN pip install . && useradd --create-home --uid 1000 twin && mkdir -p /recordings && chown twin /recordings
+USER twin
+CMD ["twin", "--help"]

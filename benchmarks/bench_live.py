@@ -1,0 +1,138 @@
+"""Does `twin up` keep up with real time, and how long from state to roller loads?
+
+    .venv/bin/python benchmarks/bench_live.py [--sample-rate HZ] [--block N] [--duration S] [--port P]
+
+Runs ``twin up`` as processes (router + three nodes) and listens as an outside Zenoh client on
+``twin/state/<id>`` and ``twin/roller_loads/<id>``. It reports
+
+* end-to-end latency per block: roller_loads received minus the state's ``sent`` stamp (the
+  moment the simulator published it), p50 / p99 / max;
+* lag over time: wall-clock time elapsed at each roller_loads arrival minus simulated time
+  elapsed; flat means the twin keeps up, a positive slope means it falls behind;
+* CPU use of each node process (share of one core) during the run.
+
+Defaults are the defaults of ``twin up``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from sim_node.node import DEFAULT_BLOCK, DEFAULT_SAMPLE_RATE
+from twin import wire
+
+NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz"}
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def node_pids(parent: int) -> dict[str, int]:
+    """The node processes started by ``twin up`` (children of ``parent``)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if ppid == parent:
+            for name, module in NODES.items():
+                if module.encode() in cmd:
+                    out[name] = int(d.name)
+    return out
+
+
+def client(endpoint: str) -> zenoh.Session:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    for _ in range(150):
+        try:
+            return zenoh.open(cfg)
+        except zenoh.ZError:
+            time.sleep(0.2)
+    raise SystemExit(f"no router on {endpoint}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sample-rate", type=float, default=DEFAULT_SAMPLE_RATE)
+    ap.add_argument("--block", type=int, default=DEFAULT_BLOCK)
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated (= wall) seconds")
+    ap.add_argument("--port", type=int, default=17600)
+    ap.add_argument("--record", default="/tmp/bench_live.rrd")
+    args = ap.parse_args()
+    ep = f"tcp/127.0.0.1:{args.port}"
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
+           "--sample-rate", str(args.sample_rate), "--block", str(args.block), "--record", args.record,
+           "--summary-period", "5"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    sent: dict[int, float] = {}
+    arrivals: list[tuple[int, float, float]] = []  # seq, wall time received, simulated end time
+    cpu0: dict[str, tuple[float, float]] = {}
+    cpu1: dict[str, tuple[float, float]] = {}
+    s = client(ep)
+    try:
+        sub_state = s.declare_subscriber(wire.key("state", "b0"), zenoh.handlers.FifoChannel(100000))
+        sub_loads = s.declare_subscriber(wire.key("roller_loads", "b0"), zenoh.handlers.FifoChannel(100000))
+        while proc.poll() is None:
+            got = False
+            while (smp := sub_state.try_recv()) is not None:
+                m = wire.decode(smp.payload.to_bytes(), kind="state")
+                sent[m.seq] = m.sent
+                got = True
+            while (smp := sub_loads.try_recv()) is not None:
+                now = time.time()
+                doc = json.loads(smp.payload.to_bytes())  # cheap: the header is all we need
+                arrivals.append((doc["seq"], now, doc["t0"] + doc["n"] * doc["dt"]))
+                got = True
+            if arrivals and not cpu0 and len(arrivals) * args.block / args.sample_rate > 2.0:
+                cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in node_pids(proc.pid).items()}
+            if cpu0 and not got:
+                for k, p in node_pids(proc.pid).items():  # keep each node's last reading before it exits
+                    try:
+                        cpu1[k] = (time.monotonic(), cpu_seconds(p))
+                    except (FileNotFoundError, ProcessLookupError):
+                        pass
+            if not got:
+                time.sleep(0.001)
+    finally:
+        s.close()
+    out = proc.stdout.read() if proc.stdout else ""
+    lat = np.array([w - sent[q] for q, w, _ in arrivals if q in sent]) * 1e3
+    seqs = [q for q, _, _ in arrivals]
+    w = np.array([a[1] for a in arrivals])
+    t = np.array([a[2] for a in arrivals])
+    lag = (w - w[0]) - (t - t[0])
+    slope = np.polyfit(t, lag, 1)[0] * 1e3 if len(t) > 2 else float("nan")
+    print(f"twin up at {args.sample_rate:g} Hz, blocks of {args.block} ({args.sample_rate / args.block:g} msg/s), "
+          f"{args.duration:g} s; exit status {proc.returncode}")
+    print(f"blocks answered: {len(arrivals)} (seq contiguous: {seqs == list(range(len(seqs)))})")
+    print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
+          f"max {lat.max():.1f} ms")
+    marks = np.linspace(0, len(lag) - 1, 7).astype(int)
+    print("lag behind real time (ms) at sim t = " + ", ".join(f"{t[i]:.0f} s: {lag[i] * 1e3:.1f}" for i in marks))
+    print(f"lag trend: {slope:+.3f} ms per simulated second")
+    if cpu0 and cpu1:
+        print("CPU (share of one core): " + ", ".join(
+            f"{k} {(cpu1[k][1] - cpu0[k][1]) / (cpu1[k][0] - cpu0[k][0]) * 100:.0f} %" for k in cpu0 if k in cpu1))
+    print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
+
+
+if __name__ == "__main__":
+    main()

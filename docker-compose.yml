@@ -1,0 +1,77 @@
+# The live bearing twin: a Zenoh router (official image) and one service per node.
+#   docker compose up --build        # recordings appear in ./recordings/
+# Outside clients connect to tcp/127.0.0.1:7447 and subscribe to twin/roller_loads/**.
+name: bearing-twin
+
+x-node: &node
+  build: .
+  image: bearing-twin:0.1.0
+  restart: unless-stopped
+  init: true
+  stop_signal: SIGTERM
+  stop_grace_period: 30s
+
+services:
+  zenoh:
+    # zenohd, same release as the eclipse-zenoh Python package the nodes use
+    image: eclipse/zenoh:1.10.2
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    ports:
+      - "7447:7447"
+    restart: unless-stopped
+    init: true
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "-", "http://127.0.0.1:8000/@/local/router"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+      start_period: 5s
+
+  infer:
+    <<: *node
+    command: ["twin-infer", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--model", "default"]
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "twin.health", "--connect", "tcp/zenoh:7447", "--node", "infer",
+             "--bearing-id", "b0"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 60s
+
+  viz:
+    <<: *node
+    command: ["twin-viz", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0",
+              "--record", "/recordings/twin-{start}.rrd"]
+    volumes:
+      - ./recordings:/recordings
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "twin.health", "--connect", "tcp/zenoh:7447", "--node", "viz",
+             "--bearing-id", "b0"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 30s
+
+  sim:
+    <<: *node
+    command: ["twin-sim", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--scenario", "paper",
+              "--load", "13000", "--speed", "1"]
+    depends_on:
+      # start streaming only when the estimator and the recorder listen, so no block is lost
+      infer:
+        condition: service_healthy
+      viz:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "twin.health", "--connect", "tcp/zenoh:7447", "--node", "sim",
+             "--bearing-id", "b0"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 30s

@@ -1,0 +1,73 @@
+"""docker-compose.yml without Docker: valid Compose Specification, real entry points, flags that parse."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import json
+import re
+import tomllib
+from pathlib import Path
+
+import jsonschema
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+NODE_SERVICES = ("sim", "infer", "viz")
+
+
+def test_compose_file_matches_the_compose_spec():
+    schema = json.loads((ROOT / "tests/data/compose-spec.json").read_text())
+    jsonschema.Draft7Validator.check_schema(schema)
+    jsonschema.Draft7Validator(schema).validate(COMPOSE)
+
+
+def parse(command: list[str]) -> None:
+    """Parse a container command with the real parser of its console script or ``python -m`` module."""
+    if command[:2] == ["python", "-m"]:
+        module, argv = importlib.import_module(command[2]), command[3:]
+    else:
+        assert command[0] in SCRIPTS, f"{command[0]} is not a console script of the package"
+        module, argv = importlib.import_module(SCRIPTS[command[0]].split(":")[0]), command[1:]
+    module.build_parser().parse_args(argv)  # SystemExit(2) on a bad flag
+
+
+@pytest.mark.parametrize("name", NODE_SERVICES)
+def test_node_services(name):
+    svc = COMPOSE["services"][name]
+    assert svc["build"] == "." and svc["restart"] == "unless-stopped"
+    parse(svc["command"])
+    assert svc["command"][svc["command"].index("--connect") + 1] == "tcp/zenoh:7447"
+    assert svc["depends_on"]["zenoh" if name != "sim" else "infer"]["condition"] == "service_healthy"
+    test = svc["healthcheck"]["test"]
+    assert test[0] == "CMD"
+    parse(test[1:])
+    assert test[test.index("--node") + 1] == name
+
+
+def test_sim_waits_for_its_listeners_and_viz_records_to_the_volume():
+    assert set(COMPOSE["services"]["sim"]["depends_on"]) == {"infer", "viz"}
+    viz = COMPOSE["services"]["viz"]
+    record = Path(viz["command"][viz["command"].index("--record") + 1])
+    mounts = [v.split(":")[1] for v in viz["volumes"]]
+    assert str(record.parent) in mounts
+
+
+def test_router_is_the_official_zenoh_image_of_our_zenoh_release():
+    z = COMPOSE["services"]["zenoh"]
+    image, tag = z["image"].split(":")
+    assert image == "eclipse/zenoh"
+    assert tag == importlib.metadata.version("eclipse-zenoh")
+    assert "tcp/0.0.0.0:7447" in z["command"] and "7447:7447" in z["ports"]
+    assert z["healthcheck"]["test"][0] == "CMD" and z["restart"] == "unless-stopped"
+
+
+def test_dockerfile_installs_the_package_with_pinned_cpu_torch():
+    text = (ROOT / "Dockerfile").read_text()
+    assert re.search(r'torch==2\.13\.0".*download\.pytorch\.org/whl/cpu', text)
+    for pkg in ("twin", "sim_node", "infer_node", "viz"):
+        assert f"COPY {pkg} ./{pkg}" in text
+    assert "pip install ." in text

@@ -1,0 +1,82 @@
+"""The node commands and `twin up` reject bad input with one clear line and a non-zero status."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from livehelp import free_port, router
+
+import infer_node.__main__ as infer_main
+import sim_node.__main__ as sim_main
+import viz.__main__ as viz_main
+from twin import health, zenoh_io
+from twin.cli import main as twin_main
+
+
+@pytest.mark.parametrize("main", [sim_main.main, infer_main.main, viz_main.main, health.main])
+def test_help(main, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "--connect" in out and "--zenoh-config" in out
+
+
+@pytest.mark.parametrize(("main", "argv", "message"), [
+    (sim_main.main, ["--block", "0"], "must be >= 1"),
+    (sim_main.main, ["--speed", "nan"], "must be finite"),
+    (sim_main.main, ["--scenario", "chirp"], "invalid choice"),
+    (sim_main.main, ["--connect", "127.0.0.1:7447"], "not a Zenoh endpoint"),
+    (infer_main.main, ["--bearing-id", "a/b"], "bearing id"),
+    (viz_main.main, ["--record", "out.txt"], "must end in .rrd"),
+    (viz_main.main, ["--no-record"], "needs --viewer"),
+])
+def test_bad_flags(main, argv, message, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_missing_model_is_a_clear_error(tmp_path, capsys):
+    assert infer_main.main(["--model", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("twin-infer: error:") and "Traceback" not in err
+
+
+@pytest.mark.parametrize("text", [None, "{ mode: 'peer', connect: { endpoints: [", '{"mode": 42}'])
+def test_bad_zenoh_config_file(tmp_path, text, capsys):
+    path = tmp_path / "zenoh.json5"
+    if text is not None:
+        path.write_text(text)
+    assert sim_main.main(["--zenoh-config", str(path), "--duration", "0.01"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("twin-sim: error:") and ("not found" in err or "invalid Zenoh configuration" in err)
+
+
+def test_zenoh_config_file_and_overrides(tmp_path):
+    path = tmp_path / "z.json5"
+    path.write_text("{ mode: 'client', connect: { endpoints: ['tcp/10.0.0.1:7447'] }, // JSON5\n}")
+    cfg = zenoh_io.build_config(zenoh_io.ZenohOptions(config_file=path, connect=("tcp/127.0.0.1:9999",)))
+    assert '"client"' in cfg.get_json("mode") and "9999" in cfg.get_json("connect/endpoints")
+    default = zenoh_io.build_config(zenoh_io.ZenohOptions())
+    assert zenoh_io.DEFAULT_ENDPOINT in default.get_json("connect/endpoints")
+    assert default.get_json("scouting/multicast/enabled") == "false"
+
+
+def test_health_reports_missing_node():
+    port = free_port()
+    with router(port):
+        assert health.main(["--connect", f"tcp/127.0.0.1:{port}", "--node", "infer", "--timeout", "0.5"]) == 1
+
+
+def test_twin_up_bad_input(tmp_path, capsys):
+    assert twin_main(["up", "--record", str(tmp_path / "x.txt")]) == 2
+    assert "must end in .rrd" in capsys.readouterr().err
+    port = free_port()
+    with router(port):  # the port is taken
+        r = subprocess.run([sys.executable, "-m", "twin.cli", "up", "--port", str(port), "--record",
+                            str(tmp_path / "x.rrd")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "cannot start the Zenoh router" in r.stderr and "Traceback" not in r.stderr

@@ -1,0 +1,46 @@
+"""``twin-health`` / ``python -m twin.health``: exit 0 when a node's liveliness token is visible.
+
+Used as the container healthcheck in docker-compose.yml: it asks the Zenoh network, not the
+process table, so "healthy" means the node is up *and* reachable through the router.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from twin import wire, zenoh_io
+from twin.errors import TwinError
+from twin.node_cli import bearing_id
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="twin-health", description="Exit 0 if the node's liveliness token "
+                                                                "twin/alive/<id>/<node> is visible, else 1.")
+    p.add_argument("--node", choices=wire.NODES, required=True, help="which node to look for")
+    p.add_argument("--bearing-id", type=bearing_id, default=wire.DEFAULT_BEARING_ID)
+    p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="query timeout (default 3)")
+    zenoh_io.add_zenoh_args(p)
+    return p
+
+
+def alive(opts: zenoh_io.ZenohOptions, node: str, bid: str, timeout: float) -> bool:
+    key = wire.liveliness_key(node, bid)
+    with zenoh_io.open_session(opts) as s:
+        return any(r.ok is not None for r in s.liveliness().get(key, timeout=timeout))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        ok = alive(zenoh_io.options_from_args(args), args.node, args.bearing_id, args.timeout)
+    except TwinError as exc:
+        print(f"twin-health: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.node} {'alive' if ok else 'not visible'} on {wire.liveliness_key(args.node, args.bearing_id)}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
