@@ -55,6 +55,14 @@ class Topology:
     normal_sign: np.ndarray
     node_type: np.ndarray  # (N,) 0 roller, 1 inner ring, 2 outer ring
 
+    def index(self, name: str) -> torch.Tensor:
+        """One of the integer arrays as a cached torch tensor (the model indexes with them every call)."""
+        cache = self.__dict__.setdefault("_tensors", {})
+        if name not in cache:
+            with torch.inference_mode(False):  # a normal tensor even when first asked for during inference
+                cache[name] = torch.as_tensor(getattr(self, name))
+        return cache[name]
+
     @property
     def n_nodes(self) -> int:
         return self.n_rollers + 2

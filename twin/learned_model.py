@@ -165,7 +165,7 @@ def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor
 def _incoming(topo: Topology, edge_force: torch.Tensor) -> torch.Tensor:
     """Sum of the forces on each node from its incoming edges, (B, N, 2)."""
     out = edge_force.new_zeros(edge_force.shape[0], topo.n_nodes, 2)
-    return out.index_add_(1, torch.as_tensor(topo.receivers), edge_force)
+    return out.index_add_(1, topo.index("receivers"), edge_force)
 
 
 @dataclass
@@ -202,10 +202,8 @@ class LearnedBearingModel(nn.Module):
 
     def forward(self, g: GraphBatch) -> ModelOutput:
         topo = g.topo
-        senders = torch.as_tensor(topo.senders)
-        receivers = torch.as_tensor(topo.receivers)
-        reverse = torch.as_tensor(topo.reverse)
-        node_type = torch.as_tensor(topo.node_type)
+        senders, receivers = topo.index("senders"), topo.index("receivers")
+        reverse, node_type = topo.index("reverse"), topo.index("node_type")
         x = ((g.nodes - self.node_mean) / self.node_std).float()
         e = ((g.edges - self.edge_mean) / self.edge_std).float()
         edge_out, node_out, _ = self.gnn(x, e, senders, receivers)

@@ -327,19 +327,24 @@ class Trainer:
                 "parameters": sum(p.numel() for p in self.model.parameters()),
                 "validation": self.history[-1] if self.history else {}}
 
-    def run(self, resume: bool = False) -> dict[str, Any]:
+    def run(self, resume: bool = False, until: int | None = None) -> dict[str, Any]:
+        """Train to ``cfg.steps`` (from the checkpoint if ``resume``); ``until`` stops early at that
+        step with a resumable checkpoint, as an interruption would."""
         c = self.cfg
         self._prepare()
         if resume:
             self.load_state()
+        stop = c.steps if until is None else min(until, c.steps)
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(c.to_dict(), indent=2) + "\n", encoding="utf-8")
         t_start = time.perf_counter()
         wall0 = sum(h.get("seconds", 0.0) for h in self.history[-1:])
         bar = tqdm(total=c.steps, initial=self.step, desc="training", unit="step", disable=not self.progress)
         t_last, seen, ema = time.perf_counter(), 0, None
+        if self.step == 0:  # the untrained baseline, so the log shows what training achieved
+            self.history.append({"step": 0, **self.validate(), "seconds": 0.0})
         self.model.train()
-        while self.step < c.steps:
+        while self.step < stop:
             g, et, nt = self._batch()
             out = self.model(g)
             loss, parts = compute_loss(self.model, out, g, et, nt, c.loss)
@@ -351,7 +356,8 @@ class Trainer:
             self.sched.step()
             self.step += 1
             seen += c.batch_size
-            ema = float(loss) if ema is None else 0.98 * ema + 0.02 * float(loss)
+            lv = float(loss.detach())
+            ema = lv if ema is None else 0.98 * ema + 0.02 * lv
             now = time.perf_counter()
             if now - t_last > 1.0 or self.step == c.steps:
                 bar.set_postfix(loss=f"{ema:.3g}", lr=f"{self.sched.get_last_lr()[0]:.2e}",
@@ -369,7 +375,7 @@ class Trainer:
                 if key < self.best:
                     self.best = key
                     save_model(self.model, self.out / "model", self.base, self.card(rec["seconds"]))
-            if self.step % c.checkpoint_every == 0 or self.step == c.steps:
+            if self.step % c.checkpoint_every == 0 or self.step == stop:
                 self.save_state()
         bar.close()
         wall = wall0 + time.perf_counter() - t_start
