@@ -33,7 +33,7 @@ def mlp(n_in: int, hidden: int, n_out: int, layers: int, layer_norm: bool) -> nn
     mods: list[nn.Module] = []
     width = n_in
     for _ in range(layers):
-        mods += [nn.Linear(width, hidden), nn.ReLU()]
+        mods += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
         width = hidden
     mods.append(nn.Linear(width, n_out))
     if layer_norm:
@@ -47,8 +47,16 @@ class ProcessorBlock(nn.Module):
         self.edge_mlp = mlp(3 * c.latent, c.hidden, c.latent, c.mlp_layers, layer_norm=True)
         self.node_mlp = mlp(2 * c.latent, c.hidden, c.latent, c.mlp_layers, layer_norm=True)
 
-    def message(self, edges: torch.Tensor, senders: torch.Tensor, receivers: torch.Tensor) -> torch.Tensor:
-        return self.edge_mlp(torch.cat([edges, senders, receivers], dim=-1))
+    def message(self, edges: torch.Tensor, nodes: torch.Tensor, senders: torch.Tensor,
+                receivers: torch.Tensor) -> torch.Tensor:
+        """edge_mlp([edge, sender, receiver]); the first layer is split so the sender and receiver
+        parts are applied per node (N per graph) before gathering, not per edge (4Z), with no concat."""
+        first = self.edge_mlp[0]
+        n = edges.shape[-1]
+        w = first.weight
+        h = torch.addmm(first.bias, edges.reshape(-1, n), w[:, :n].t()).view(*edges.shape[:-1], -1)
+        h = h + (nodes @ w[:, n:2 * n].t())[:, senders] + (nodes @ w[:, 2 * n:].t())[:, receivers]
+        return self.edge_mlp[1:](h)
 
     @staticmethod
     def aggregate(messages: torch.Tensor, receivers: torch.Tensor, n_nodes: int) -> torch.Tensor:
@@ -60,7 +68,7 @@ class ProcessorBlock(nn.Module):
 
     def forward(self, nodes: torch.Tensor, edges: torch.Tensor, senders: torch.Tensor,
                 receivers: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        edges = edges + self.message(edges, nodes[:, senders], nodes[:, receivers])
+        edges = edges + self.message(edges, nodes, senders, receivers)
         nodes = nodes + self.update(nodes, self.aggregate(edges, receivers, nodes.shape[1]))
         return nodes, edges
 
