@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -34,19 +35,30 @@ def open_client(endpoint: str, timeout: float = 30.0) -> zenoh.Session:
             time.sleep(0.2)
 
 
-def test_twin_up_end_to_end(tmp_path):
+def run_twin_up(tmp_path, stop_after_blocks: int | None) -> tuple[str, list[wire.Message]]:
+    """`twin up` as a process; an outside client collects roller_loads; stop by duration or SIGTERM."""
     port = free_port()
-    rrd = tmp_path / "up.rrd"
-    cmd = [sys.executable, "-m", "twin.cli", "up", "--duration", str(DURATION), "--port", str(port),
-           "--record", str(rrd), "--sample-rate", str(RATE), "--block", str(BLOCK)]
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(port), "--record", str(tmp_path / "up.rrd"),
+           "--sample-rate", str(RATE), "--block", str(BLOCK)]
+    if stop_after_blocks is None:
+        cmd += ["--duration", str(DURATION)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    received: list[wire.Message] = []
     try:
         client = open_client(f"tcp/127.0.0.1:{port}")
         try:
             sub = client.declare_subscriber("twin/roller_loads/b0", zenoh.handlers.FifoChannel(10000))
+            if stop_after_blocks is not None:
+                deadline = time.monotonic() + 120
+                while len(received) < stop_after_blocks and time.monotonic() < deadline:
+                    s = sub.try_recv()
+                    if s is None:
+                        time.sleep(0.01)
+                    else:
+                        received.append(wire.decode(s.payload.to_bytes(), kind="roller_loads", n_rollers=15))
+                proc.send_signal(signal.SIGTERM)
             out, err = proc.communicate(timeout=150)
-            received = []
             while (s := sub.try_recv()) is not None:
                 received.append(wire.decode(s.payload.to_bytes(), kind="roller_loads", n_rollers=15))
         finally:
@@ -56,6 +68,21 @@ def test_twin_up_end_to_end(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, f"twin up failed:\n{out}\n{err}"
+    return out, received
+
+
+def test_twin_up_stops_cleanly_on_sigterm(tmp_path):
+    out, received = run_twin_up(tmp_path, stop_after_blocks=10)
+    blocks = len(received)
+    assert blocks >= 10 and [m.seq for m in received] == list(range(blocks))
+    assert f"recorded {blocks:>6d} missed 0" in out.splitlines()[-2]  # the final summary
+    for series in ("truth", "pred"):
+        assert len(rrd_rows(tmp_path / "up.rrd", f"rollers/r08/{series}")) == blocks * BLOCK
+
+
+def test_twin_up_end_to_end(tmp_path):
+    out, received = run_twin_up(tmp_path, stop_after_blocks=None)
+    rrd = tmp_path / "up.rrd"
     blocks = round(DURATION * RATE / BLOCK)
     assert "recorded" in out and f"recorded {blocks:>6d} missed 0" in out
     assert [m.seq for m in received] == list(range(blocks))

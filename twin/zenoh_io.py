@@ -47,7 +47,7 @@ class ZenohOptions:
     :data:`DEFAULT_ENDPOINT`.
     """
 
-    mode: str = "peer"
+    mode: str | None = None  # None: the config file's mode, else "peer"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: Path | None = None
@@ -61,7 +61,8 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="endpoint to listen on, repeatable (default: none for peers)")
     g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="full Zenoh configuration (JSON5); --connect/--listen override its endpoints")
-    g.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode (default peer)")
+    g.add_argument("--mode", choices=("peer", "client"), default=None,
+                   help="Zenoh session mode (default: the config file's, else peer)")
 
 
 def options_from_args(args: argparse.Namespace) -> ZenohOptions:
@@ -86,14 +87,14 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
             cfg = zenoh.Config.from_file(str(path))
         except (zenoh.ZError, ValueError, OSError) as exc:
             raise TwinError(f"invalid Zenoh configuration {path}: {exc}") from exc
+        if opts.mode is not None:
+            _insert(cfg, "mode", opts.mode)
     else:
         cfg = zenoh.Config()
-        _insert(cfg, "mode", opts.mode)
+        _insert(cfg, "mode", opts.mode or "peer")
         _insert(cfg, "scouting/multicast/enabled", False)
         if not opts.connect and opts.mode != "router":
             _insert(cfg, "connect/endpoints", [DEFAULT_ENDPOINT])
-    if opts.config_file is not None and opts.mode != "peer":
-        _insert(cfg, "mode", opts.mode)
     if opts.connect:
         _insert(cfg, "connect/endpoints", list(opts.connect))
     if opts.listen:
@@ -106,7 +107,7 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
     try:
         return zenoh.open(build_config(opts))
     except zenoh.ZError as exc:
-        raise TwinError(f"cannot open a Zenoh session ({opts.mode}): {exc}") from exc
+        raise TwinError(f"cannot open a Zenoh session ({opts.mode or 'peer'}): {exc}") from exc
 
 
 def router_options(port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> ZenohOptions:
