@@ -329,7 +329,19 @@ class Trainer:
 
     def run(self, resume: bool = False, until: int | None = None) -> dict[str, Any]:
         """Train to ``cfg.steps`` (from the checkpoint if ``resume``); ``until`` stops early at that
-        step with a resumable checkpoint, as an interruption would."""
+        step with a resumable checkpoint, as an interruption would.
+
+        Deterministic kernels are on while training (the gradient of the gather otherwise accumulates
+        in a varying order), so a seed reproduces a run and a resumed run equals an uninterrupted one.
+        """
+        previous = torch.are_deterministic_algorithms_enabled()
+        torch.use_deterministic_algorithms(True)
+        try:
+            return self._run(resume, until)
+        finally:
+            torch.use_deterministic_algorithms(previous)
+
+    def _run(self, resume: bool, until: int | None) -> dict[str, Any]:
         c = self.cfg
         self._prepare()
         if resume:
