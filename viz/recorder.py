@@ -71,7 +71,7 @@ class Recorder:
         if path is None and viewer is None and not spawn:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
         self.cfg, self.bearing_id = cfg, bearing_id
-        self.rec = rr.RecordingStream("bearing-twin", recording_id=f"twin-{bearing_id}")
+        self.rec = rr.RecordingStream("bearing-twin")
         sinks: list[Any] = []
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
