@@ -245,7 +245,7 @@ def write_model_card(model: str | Path, metrics: dict[str, Any], others: dict[st
     tc = card.get("train_config", {})
     td = card.get("training_data", {})
     aug = td.get("augmentation", {})
-    rows = {metrics["model_id"]: metrics, **(others or {})}
+    rows = {f"this model ({metrics['model_id']})": metrics, **(others or {})}
     lines = [
         f"# Bearing GNN `{metrics['model_id']}`",
         "",
@@ -292,6 +292,16 @@ def write_model_card(model: str | Path, metrics: dict[str, Any], others: dict[st
         "## Measured accuracy (`twin evaluate`)",
         "",
         metrics_table(rows),
+        "## Notes and limitations",
+        "",
+        "- Trained for the default bearing geometry, masses, stiffnesses and zero clearance; `predict` refuses",
+        "  another bearing (any Z is fine). Percent errors are absolute; a roller is loaded when its true load",
+        "  exceeds 1 % of the maximum roller load of that trajectory.",
+        "- The `power` decoder builds in two pieces of contact mechanics: no force without overlap, and a load",
+        "  that is a power of the overlap (exponent and a log-space correction learned). That is what makes it",
+        "  extrapolate across Z and load levels; the free `mlp` decoders are the data-driven comparison.",
+        "- Training is seeded and runs deterministic kernels, so a resumed run equals an uninterrupted one (tested).",
+        "",
     ]
     text = "\n".join(line for line in lines if line is not None)
     (d / "MODEL_CARD.md").write_text(text, encoding="utf-8")

@@ -3,7 +3,9 @@
 :class:`LearnedBearingModel` normalises graph features (statistics stored in the checkpoint), runs
 :class:`~twin.graph_network.EncodeProcessDecode` and turns its outputs into forces in N:
 
-* ``decoder="mlp"`` (the paper): a free 2D contact force per edge and a free 2D net force per node.
+* ``decoder="mlp"`` (the paper): a free 2D contact force per edge (with the frame-invariant
+  improved features: its normal and tangential components in the edge's frame) and a free 2D net
+  force per node.
 * ``decoder="power"`` (improved): the contact force of an edge is a non-negative normal load along
   the contact normal, ``Q = Q_s exp(h) max(s, 0)^p`` with ``s`` the edge's overlap feature, ``h`` the
   edge decoder output (a log-space correction) and ``p`` a learned exponent, so there is no force
@@ -210,6 +212,9 @@ class LearnedBearingModel(nn.Module):
         normals = g.normals.float()
         if self.spec.decoder == "mlp":
             f = edge_out * self.norm.edge_force_scale
+            if self.spec.feature_set == "improved":  # frame-invariant features: decode in the edge's frame
+                tangents = torch.stack([-normals[:, 1], normals[:, 0]], dim=-1)
+                f = f[..., 0:1] * normals + f[..., 1:2] * tangents
             f = 0.5 * (f - f[:, reverse])  # third law: f(s->r) = -f(r->s)
             node_forces = node_out * self.node_force_scale[node_type][:, None]
             return ModelOutput(f, node_forces, (f * normals).sum(-1), None)
