@@ -122,9 +122,10 @@ def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor
     """Statistics pooled over representative training graphs (any mix of Z) and their targets:
     ``samples`` holds (graphs, edge forces (B, E, 2), node forces (B, N, 2)) per roller count."""
     rings, edges, loads, edge_f = [], [], [], []
-    node_f: dict[int, list[torch.Tensor]] = {t: [] for t in range(3)}
-    ground_f: dict[int, list[torch.Tensor]] = {t: [] for t in range(3)}
-    ring_state: dict[int, list[torch.Tensor]] = {t: [] for t in range(3)}
+    # per ring type (1 inner, 2 outer): net forces, ground forces and [x, y, vx, vy]
+    node_f: dict[int, list[torch.Tensor]] = {1: [], 2: []}
+    ground_f: dict[int, list[torch.Tensor]] = {1: [], 2: []}
+    ring_state: dict[int, list[torch.Tensor]] = {1: [], 2: []}
     for g, ef, nf in samples:
         topo = g.topo
         rings.append(g.nodes[:, topo.n_rollers:, :].reshape(-1, NODE_FEATURES))
@@ -135,7 +136,7 @@ def fit_normalization(samples: list[tuple[GraphBatch, torch.Tensor, torch.Tensor
         ground = nf - _incoming(topo, ef)
         ground[:, topo.outer] -= g.f_ext
         nt = torch.as_tensor(topo.node_type)
-        for t in range(3):
+        for t in (1, 2):
             node_f[t].append(nf[:, nt == t].reshape(-1, 2))
             ground_f[t].append(ground[:, nt == t].reshape(-1, 2))
             ring_state[t].append(g.nodes[:, nt == t, 0:4].reshape(-1, 4))

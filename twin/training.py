@@ -26,6 +26,7 @@ from twin.config import BearingConfig
 from twin.dataset import TRAIN_ROLLERS, read_manifest, select
 from twin.dynamics import STATE_SIZE
 from twin.errors import TwinError
+from twin.evaluation import load_metrics
 from twin.graph import build_graph, edge_targets, node_targets
 from twin.learned_model import LearnedBearingModel, ModelOutput, ModelSpec, fit_normalization, save_model
 from twin.profiles import LoadProfile
@@ -208,19 +209,6 @@ def compute_loss(model: LearnedBearingModel, out: ModelOutput, g, edge_t: torch.
     return total, {k: float(v.detach()) for k, v in parts.items()}
 
 
-def load_errors(pred: np.ndarray, truth: np.ndarray, loaded_frac: float = 0.01) -> dict[str, float]:
-    """Median / p99 absolute % error of loaded rollers (truth > 1 % of the max) and the largest
-    unloaded prediction in % of the max load."""
-    qmax = float(truth.max()) if truth.size else 0.0
-    if qmax <= 0:
-        return {"median_pct": float("nan"), "p99_pct": float("nan"), "unloaded_max_pct": float("nan")}
-    loaded = truth > loaded_frac * qmax
-    rel = 100 * np.abs(pred[loaded] - truth[loaded]) / truth[loaded]
-    un = np.abs(pred[~loaded]) if (~loaded).any() else np.zeros(1)
-    return {"median_pct": float(np.median(rel)), "p99_pct": float(np.percentile(rel, 99)),
-            "unloaded_max_pct": float(100 * un.max() / qmax)}
-
-
 class Trainer:
     def __init__(self, cfg: TrainConfig, progress: bool = True, command: str = ""):
         self.cfg = cfg
@@ -285,8 +273,9 @@ class Trainer:
         self.model.train()
         if not losses:
             return {}
-        m = load_errors(np.concatenate(preds), np.concatenate(truths))
-        return {"val_loss": float(np.mean(losses)), **{f"val_{k}": v for k, v in m.items()}}
+        m = load_metrics(np.concatenate(preds), np.concatenate(truths))
+        return {"val_loss": float(np.mean(losses)),
+                **{f"val_{k}": m[k] for k in ("loaded_median_pct", "loaded_p99_pct", "unloaded_max_pct")}}
 
     # -- checkpoints -------------------------------------------------------------------------
     def _meta(self) -> dict[str, Any]:

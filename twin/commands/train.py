@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     r = Trainer(cfg, progress=not args.no_progress, command=command_line(cfg)).run(resume=args.resume)
     last = r["last"]
     print(f"trained {r['steps']} steps in {r['seconds']:.1f} s; best validation loss {r['best']:.4g}"
-          + (f"; last validation: loaded-roller median error {last['val_median_pct']:.3f} %, "
-             f"p99 {last['val_p99_pct']:.3f} %" if "val_median_pct" in last else ""))
+          + (f"; last validation: loaded-roller median error {last['val_loaded_median_pct']:.3f} %, "
+             f"p99 {last['val_loaded_p99_pct']:.3f} %" if "val_loaded_median_pct" in last else ""))
     print(f"model: {Path(cfg.out) / 'model'}")
     return 0
