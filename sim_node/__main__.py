@@ -31,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per wall-clock second; 0 = as fast as possible (default 1)")
     g.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="stop after this much simulated time (default: run until SIGINT/SIGTERM)")
+    g.add_argument("--wait-subscribers", type=nonneg_float, default=10.0, metavar="S",
+                   help="wait up to S seconds for a subscriber before the first block (default 10, 0 = no wait)")
     g.add_argument("--integrator-step", type=positive_float, default=DEFAULT_INTEGRATOR_STEP, metavar="S",
                    help=f"largest RK4 step in s (default {DEFAULT_INTEGRATOR_STEP:g})")
     return p
@@ -41,7 +43,7 @@ def _run(args: argparse.Namespace) -> int:
                                                  integrator_step=args.integrator_step)
     settings = SimSettings(bearing_id=args.bearing_id, scenario=args.scenario, load=args.load, period=args.period,
                            frequency=args.frequency, speed=args.speed, block=args.block, duration=args.duration,
-                           stats_period=args.stats_period)
+                           stats_period=args.stats_period, wait_subscribers=args.wait_subscribers)
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         SimNode(session, cfg, settings).run(stop)

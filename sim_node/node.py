@@ -43,6 +43,8 @@ class SimSettings:
     block: int = DEFAULT_BLOCK
     duration: float | None = None
     stats_period: float = 5.0
+    #: s to wait for a subscriber on state and truth before the first block (0 = start at once)
+    wait_subscribers: float = 10.0
 
     def __post_init__(self) -> None:
         if self.scenario not in PROFILES:
@@ -55,6 +57,8 @@ class SimSettings:
             raise TwinError(f"period must be > 0 s, got {self.period}")
         if self.duration is not None and not self.duration > 0:
             raise TwinError(f"duration must be > 0 s, got {self.duration}")
+        if not self.wait_subscribers >= 0:
+            raise TwinError(f"wait_subscribers must be >= 0 s, got {self.wait_subscribers}")
 
     def profile(self, cfg: BearingConfig) -> LoadProfile:
         samples = max(1, round(self.period / cfg.sample_period))
@@ -90,6 +94,18 @@ class SimNode:
     def _info(self) -> bytes:
         return wire.info_payload("sim", self.s.bearing_id, self.cfg, None, self.stats())
 
+    def _wait_for_subscribers(self, pubs: tuple[zenoh.Publisher, ...], stop: threading.Event) -> None:
+        """Routes to subscribers take a moment after a session opens; blocks sent before are lost."""
+        deadline = time.monotonic() + self.s.wait_subscribers
+        while not all(p.matching_status.matching for p in pubs):
+            if time.monotonic() >= deadline:
+                if self.s.wait_subscribers > 0:
+                    log.warning("no subscriber on state and truth after %.0f s; publishing anyway",
+                                self.s.wait_subscribers)
+                return
+            if stop.wait(0.01):
+                return
+
     def run(self, stop: threading.Event) -> int:
         """Publish until ``stop`` is set or ``duration`` is reached; returns the blocks published."""
         bid, n = self.s.bearing_id, self.s.block
@@ -98,6 +114,7 @@ class SimNode:
         token = self.session.liveliness().declare_token(wire.liveliness_key("sim", bid))
         info = zenoh_io.serve_info(self.session, bid, self._info)
         total = self.s.blocks(self.cfg)
+        self._wait_for_subscribers((pub_state, pub_truth), stop)
         log.info("publishing %s blocks of %d samples at %.6g Hz (%s, F0 = %g N, speed %g)",
                  "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.s.scenario,
                  self.s.load, self.s.speed)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from livehelp import ExactEstimator, free_port, node_thread, peer, router, session, wait_for
+from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
 from rerun.chunk import RrdReader
 
 from infer_node.node import InferNode
@@ -42,7 +42,8 @@ def test_pipeline_every_block_answered_and_recorded(tmp_path):
         rec = RecorderNode(s_viz, CFG, Recorder(CFG, "b0", tmp_path / "t.rrd"))
         with node_thread(infer.run), node_thread(rec.run) as stop_viz:
             assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_cli, "b0", timeout=0.5)))
-            assert health.alive(peer(ep), "viz", "b0", 1.0) and not health.alive(peer(ep), "sim", "b0", 0.5)
+            client = zenoh_io.ZenohOptions(mode="client", connect=(ep,))  # as `python -m twin.health` asks
+            assert health.alive(client, "viz", "b0", 1.0) and not health.alive(client, "sim", "b0", 0.5)
             sim = SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period))
             assert sim.run(stop_viz) == blocks
             assert wait_for(lambda: rec.recorder.paired == blocks)
