@@ -8,6 +8,7 @@ import logging
 import numpy as np
 import orjson
 from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+from test_live import rrd_rows
 
 from infer_node.node import InferNode
 from twin import wire, zenoh_io
@@ -110,6 +111,9 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
     logged = caplog.text
     for reason in expected:
         assert reason in logged
+    # after the restart the recording continues later on the timeline instead of overwriting it
+    t = rrd_rows(tmp_path / "bad.rrd", "state/f_ext")
+    assert len(t) == len(np.unique(t)) == n_ok * N and np.all(np.diff(t) > 0)
 
 
 def test_infer_survives_router_and_peer_restart():
