@@ -21,7 +21,7 @@ services:
     restart: unless-stopped
     init: true
     healthcheck:
-      test: ["CMD", "wget", "-q", "-O", "-", "http://127.0.0.1:8000/@/local/router"]
+      test: ["CMD", "wget", "-q", "-O", "-", "http://127.0.0.1:8000/@/*/router"]
       interval: 5s
       timeout: 3s
       retries: 10
