@@ -51,6 +51,7 @@ def test_ring_forces_follow_the_load_steps(est, test_case):
     p = predict(est, test_case)
     m = ring_metrics(p, test_case)
     assert m["ring_force_rmse_pct_of_range_max"] < 20.0
+    assert m["ring_force_transient_rmse_pct_of_range_max"] < 5.0  # the 25 samples after each step
     # the outer ring's net force right after the step at sample 2500 is about -F0 (unsupported increment)
     assert p.or_force[2500, 1] == pytest.approx(test_case.or_force[2500, 1], rel=0.1)
     assert test_case.or_force[2500, 1] < -10000

@@ -27,6 +27,8 @@ from twin.simulator import observe, simulate
 from twin.trajectory import Trajectory
 
 WINDOWS = ((0, 250), (2500, 2750))
+#: the first 25 samples after each load step, where the transient lives (0.5 ms)
+TRANSIENT_WINDOWS = ((0, 25), (2500, 2525))
 GENERALISATION = ((12, 13000.0), (18, 13000.0), (15, 3000.0), (15, 30000.0))
 SWEEP_RANGE = 0.05e-3  # m
 LOADED_ROLLER, UNLOADED_ROLLER = 8, 0
@@ -60,18 +62,23 @@ def load_metrics(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
 
 def ring_metrics(pred: Prediction, traj: Trajectory) -> dict[str, float]:
     """RMSE of the net ring force vector in each window, in % of the truth's range there (the range
-    of its larger-ranging component, since a vertical load leaves x at zero)."""
+    of its larger-ranging component, since a vertical load leaves x at zero); the worst of the paper's
+    windows and, separately, of the transient windows right after the load steps."""
     out: dict[str, float] = {}
-    for lo, hi in WINDOWS:
-        if hi > len(traj):
-            continue
-        for name, p, t in (("ir", pred.ir_force, traj.ir_force), ("or", pred.or_force, traj.or_force)):
-            err = np.sqrt(np.mean(np.sum((p[lo:hi] - t[lo:hi]) ** 2, axis=1)))
-            rng = float(np.ptp(t[lo:hi], axis=0).max())
-            out[f"{name}_{lo}_{hi}_rmse_N"] = float(err)
-            out[f"{name}_{lo}_{hi}_rmse_pct_of_range"] = float(100 * err / rng) if rng > 0 else float("nan")
-    pcts = [v for k, v in out.items() if k.endswith("pct_of_range")]
-    out["ring_force_rmse_pct_of_range_max"] = float(max(pcts)) if pcts else float("nan")
+    worst: dict[str, list[float]] = {"": [], "transient_": []}
+    for kind, windows in (("", WINDOWS), ("transient_", TRANSIENT_WINDOWS)):
+        for lo, hi in windows:
+            if hi > len(traj):
+                continue
+            for name, p, t in (("ir", pred.ir_force, traj.ir_force), ("or", pred.or_force, traj.or_force)):
+                err = np.sqrt(np.mean(np.sum((p[lo:hi] - t[lo:hi]) ** 2, axis=1)))
+                rng = float(np.ptp(t[lo:hi], axis=0).max())
+                pct = float(100 * err / rng) if rng > 0 else float("nan")
+                out[f"{name}_{lo}_{hi}_rmse_N"] = float(err)
+                out[f"{name}_{lo}_{hi}_rmse_pct_of_range"] = pct
+                worst[kind].append(pct)
+    for kind, vals in worst.items():
+        out[f"ring_force_{kind}rmse_pct_of_range_max"] = float(max(vals)) if vals else float("nan")
     return out
 
 
@@ -218,7 +225,9 @@ def metrics_table(rows: dict[str, dict[str, Any]]) -> str:
             ("unloaded rollers, max prediction (% of max load)", "test", "unloaded_max_pct", "< 1"),
             ("displacement sweep, max deviation (% of peak)", "sweep", "max_dev_pct_of_peak", "< 3"),
             ("ring net force RMSE, worst ring/window (% of range)", "test", "ring_force_rmse_pct_of_range_max",
-             "< 10")]
+             "< 10"),
+            ("ring net force RMSE, 25 samples after each load step (% of range)", "test",
+             "ring_force_transient_rmse_pct_of_range_max", "-")]
     for label, sec, key, goal in spec:
         lines.append(f"| {label} | {goal} | " + " | ".join(f"{m[sec][key]:.3g}" for m in rows.values()) + " |")
     for case in next(iter(rows.values()))["generalisation"]:
