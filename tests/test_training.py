@@ -73,6 +73,8 @@ def test_cli_train_predict(tiny_data, tmp_path, capsys):
     # the same run directory again without --resume is refused with a one-line message
     assert main(args) == 2
     assert "already holds a run" in capsys.readouterr().err
+    assert main(["train", "--data", str(tiny_data), "--out", str(tmp_path / "empty"), "--resume"]) == 2
+    assert "resume checkpoint not found" in capsys.readouterr().err
     # --config reproduces the run's hyper-parameters; flags override
     assert main(["train", "--data", str(tiny_data), "--out", str(tmp_path / "again"), "--config",
                  str(run / "config.json"), "--steps", "10", "--no-progress"]) == 0

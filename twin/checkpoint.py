@@ -56,7 +56,8 @@ def resolve_dir(path: str | Path, stem: str = "model") -> Path:
     if p.suffix in (".json", ".safetensors"):
         p = p.parent
     if not p.is_dir():
-        raise TwinError(f"model not found: {path} (expected a directory with {stem}.safetensors and {stem}.json)")
+        what = "resume checkpoint" if stem == "state" else "model"
+        raise TwinError(f"{what} not found: {path} (expected a directory with {stem}.safetensors and {stem}.json)")
     return p
 
 

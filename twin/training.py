@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from twin.checkpoint import load_checkpoint, optimizer_tensors, restore_optimizer, save_checkpoint
+from twin.checkpoint import load_checkpoint, optimizer_tensors, resolve_dir, restore_optimizer, save_checkpoint
 from twin.config import BearingConfig
 from twin.dataset import TRAIN_ROLLERS, read_manifest, select
 from twin.dynamics import STATE_SIZE
@@ -332,6 +332,8 @@ class Trainer:
 
     def _run(self, resume: bool, until: int | None) -> dict[str, Any]:
         c = self.cfg
+        if resume:
+            resolve_dir(self.out / "checkpoint", stem="state")  # fail before the data is loaded
         self._prepare()
         if resume:
             self.load_state()
