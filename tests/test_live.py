@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
 from rerun.chunk import RrdReader
 
@@ -72,7 +73,18 @@ def test_pipeline_every_block_answered_and_recorded(tmp_path):
     assert len(rrd_rows(tmp_path / "t.rrd", "error/median_loaded_pct")) > 0
 
 
-def test_shipped_model_over_the_wire_matches_truth():
+@pytest.fixture
+def one_torch_thread():
+    """As twin-infer runs the model: two threads on a busy 2-core machine thrash."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_shipped_model_over_the_wire_matches_truth(one_torch_thread):
     """The real estimator behind the node: every block answered, loads within the model's accuracy."""
     from infer_node.node import load_estimator
 
@@ -86,7 +98,7 @@ def test_shipped_model_over_the_wire_matches_truth():
         with node_thread(infer.run) as stop:
             assert wait_for(lambda: "infer" in zenoh_io.query_info(s_cli, "b0", timeout=0.5), timeout=30)
             SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period)).run(stop)
-            assert wait_for(lambda: infer.stats()["blocks"] == blocks, timeout=30)
+            assert wait_for(lambda: infer.stats()["blocks"] == blocks, timeout=120), infer.stats()
             got = drain(inbox)
         inbox.close()
     msgs = [wire.decode(p, kind=wire.kind_of_key(k)) for k, p in got]
