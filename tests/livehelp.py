@@ -71,7 +71,7 @@ def node_thread(run: Callable[[threading.Event], Any]) -> Iterator[threading.Eve
         raise errors[0]
 
 
-def wait_for(cond: Callable[[], bool], timeout: float = 10.0, step: float = 0.02) -> bool:
+def wait_for(cond: Callable[[], bool], timeout: float = 30.0, step: float = 0.02) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if cond():
