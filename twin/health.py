@@ -21,8 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--node", choices=wire.NODES, required=True, help="which node to look for")
     p.add_argument("--bearing-id", type=bearing_id, default=wire.DEFAULT_BEARING_ID)
     p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="query timeout (default 3)")
-    zenoh_io.add_zenoh_args(p)
-    p.set_defaults(mode="client")  # a one-shot peer may query before its routes exist; a client asks the router
+    zenoh_io.add_zenoh_args(p, mode="client")  # a one-shot peer may query before its routes exist
     return p
 
 

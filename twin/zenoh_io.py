@@ -53,7 +53,8 @@ class ZenohOptions:
     config_file: Path | None = None
 
 
-def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+def add_zenoh_args(p: argparse.ArgumentParser, mode: str | None = None) -> None:
+    """--connect, --listen, --zenoh-config, --mode; ``mode`` overrides the default session mode."""
     g = p.add_argument_group("zenoh")
     g.add_argument("--connect", type=endpoint, action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT} without a config file)")
@@ -61,8 +62,9 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="endpoint to listen on, repeatable (default: none for peers)")
     g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="full Zenoh configuration (JSON5); --connect/--listen override its endpoints")
-    g.add_argument("--mode", choices=("peer", "client"), default=None,
-                   help="Zenoh session mode (default: the config file's, else peer)")
+    default_text = mode or "the config file's, else peer"
+    g.add_argument("--mode", choices=("peer", "client"), default=mode,
+                   help=f"Zenoh session mode (default: {default_text})")
 
 
 def options_from_args(args: argparse.Namespace) -> ZenohOptions:
