@@ -5,8 +5,7 @@ venv:
 	@bash scripts/bootstrap.sh
 
 demo: venv
-	.venv/bin/twin simulate --rollers 15 --load 13000 --profile paper --out recordings/paper_Z15_F13000.npz
-	.venv/bin/twin static --rollers 15 --load 13000
+	.venv/bin/twin up --duration 30 --record recordings/twin.rrd
 
 test: venv
 	.venv/bin/ruff check .
@@ -17,3 +16,5 @@ lint: venv
 
 bench: venv
 	.venv/bin/python benchmarks/bench_physics.py
+	.venv/bin/python benchmarks/bench_inference.py
+	.venv/bin/python benchmarks/bench_live.py --duration 60
