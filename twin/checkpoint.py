@@ -10,7 +10,6 @@ A model directory holds ``model.safetensors`` + ``model.json``; a training run's
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -20,14 +19,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from twin.errors import TwinError
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+from twin.hashing import sha256_file
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -45,7 +37,7 @@ def save_checkpoint(directory: str | Path, tensors: dict[str, torch.Tensor], met
     tmp = weights.with_name(weights.name + ".tmp")
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
     os.replace(tmp, weights)
-    meta = {**meta, "weights_file": weights.name, "weights_sha256": _sha256(weights)}
+    meta = {**meta, "weights_file": weights.name, "weights_sha256": sha256_file(weights)}
     _atomic_write_text(d / f"{stem}.json", json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return d
 
@@ -74,7 +66,7 @@ def load_checkpoint(path: str | Path, stem: str = "model") -> tuple[dict[str, to
     if not isinstance(meta, dict):
         raise TwinError(f"{meta_path} is corrupted: expected a JSON object")
     expected = meta.get("weights_sha256")
-    if expected is not None and _sha256(weights) != expected:
+    if expected is not None and sha256_file(weights) != expected:
         raise TwinError(f"{weights} is corrupted: its SHA-256 does not match {meta_path.name}")
     try:
         tensors = load_file(str(weights))

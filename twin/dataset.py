@@ -7,7 +7,6 @@ bearing configuration, profile, seed, SHA-256 of every file and the train/test s
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -20,6 +19,7 @@ from tqdm import tqdm
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
+from twin.hashing import sha256_file
 from twin.profiles import LoadProfile
 from twin.simulator import simulate
 
@@ -45,13 +45,6 @@ def trajectory_name(z: int, load: float) -> str:
     return f"Z{z:02d}_F{int(round(load)):05d}.npz"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
 
 def generate_dataset(out: str | Path, spec: DatasetSpec | None = None, workers: int | None = None,
                      progress: bool = True) -> dict:
@@ -74,7 +67,7 @@ def generate_dataset(out: str | Path, spec: DatasetSpec | None = None, workers: 
         path = traj.save(out / trajectory_name(z, f0))
         split = "test" if (z, f0) == TEST_CASE else ("train" if z in TRAIN_ROLLERS else "extra")
         return {"file": path.name, "n_rollers": z, "load": f0, "profile": spec.profile,
-                "samples": spec.samples, "split": split, "sha256": _sha256(path)}
+                "samples": spec.samples, "split": split, "sha256": sha256_file(path)}
 
     t0 = time.perf_counter()
     workers = workers or min(len(jobs), os.cpu_count() or 1)
@@ -109,7 +102,7 @@ def read_manifest(data_dir: str | Path, verify: bool = False) -> dict:
     if verify:
         for e in manifest.get("trajectories", []):
             f = Path(data_dir) / e["file"]
-            if not f.exists() or _sha256(f) != e["sha256"]:
+            if not f.exists() or sha256_file(f) != e["sha256"]:
                 raise TwinError(f"{f} is missing or does not match its SHA-256 in the manifest")
     return manifest
 
