@@ -31,8 +31,9 @@ from twin.config import BearingConfig
 from twin.errors import TwinError
 
 STATE_KEYS = ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext")
-TRUTH_KEYS = ("ir_force", "or_force", "roller_pos", "roller_loads", "contact_forces")
-ARRAY_KEYS = ("t", *STATE_KEYS, *TRUTH_KEYS[:2], "roller_angles", *TRUTH_KEYS[2:])
+#: every array of the file, in the order of the table above
+ARRAY_KEYS = ("t", *STATE_KEYS, "ir_force", "or_force", "roller_angles", "roller_pos", "roller_loads",
+              "contact_forces")
 
 
 @dataclass

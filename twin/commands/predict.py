@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     est = BearingEstimator.load(args.model)
-    state, cfg = load_state_arrays(args.inp, require=(*STATE_KEYS, "roller_angles"))
+    state, cfg = load_state_arrays(args.inp)  # state arrays only; truth not needed
     if not np.allclose(state["roller_angles"], cfg.roller_angles(), rtol=0, atol=1e-12):
         raise TwinError(f"{args.inp}: roller_angles do not match the configuration's psi_j = -90 deg + 360 deg j/Z")
     t0 = time.perf_counter()
