@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from twin.argtypes import add_bearing_args, bearing_from_args, nonneg_float, pos
 from twin.config import BearingConfig
 from twin.physics.paper import DEFAULT_LOAD, PAPER_SAMPLES
 from twin.physics.profiles import PROFILES
+from twin.service.node_cli import add_sensor_args, sensor_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force-csv", type=Path, default=None, metavar="FILE",
                    help="outer-ring force per sample, header 'fx,fy' (N) or 'fx,fy,rpm' (with the shaft speed per "
                         "sample); overrides --load/--profile/--samples, and its rpm column --speed-rpm")
+    p.add_argument("--sensors", action="store_true",
+                   help="also write the measured channels (meas_ir_pos, meas_or_pos, meas_ir_acc, meas_or_acc, "
+                        "meas_f_ext: noisy probes, accelerometers and load cell, per the sensor flags)")
+    add_sensor_args(p)
     p.add_argument("--out", type=Path, required=True, help="output .npz")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=run)
@@ -50,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from twin.physics.simulator import simulate
 
     cfg = bearing_from_args(args, sample_period=args.sample_period, integrator_step=args.integrator_step)
+    spec = sensor_from_args(args) if args.sensors else None
     speed = None
     if args.force_csv is not None:
         f_ext, speed = read_force_csv(args.force_csv)
@@ -61,7 +68,13 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     traj = simulate(cfg, f_ext, speed)
     wall = time.perf_counter() - t0
-    path = traj.save(args.out)
+    extra = None
+    if spec is not None:
+        from twin.physics.sensors import measure_trajectory
+
+        extra = measure_trajectory(traj, spec).arrays()
+        extra["sensor_spec"] = np.array(json.dumps(spec.to_dict()))
+    path = traj.save(args.out, extra)
     if not args.quiet:
         q = traj.roller_loads
         j = int(np.argmax(q[-1]))
@@ -75,5 +88,8 @@ def run(args: argparse.Namespace) -> int:
         if traj.shaft_speed.any():
             print(f"  shaft {traj.shaft_speed[0] / RPM:.0f} -> {traj.shaft_speed[-1] / RPM:.0f} rpm, cage turned "
                   f"{traj.cage_angle[-1] / (2 * np.pi):.3f} revolutions; {len(cfg.defects)} defect(s)")
+        if spec is not None:
+            print(f"  measured channels: probes {spec.noise_pos:g} m, accelerometers {spec.noise_acc:g} m/s^2, "
+                  f"load cell {spec.noise_force:g} N (seed {spec.seed})")
         print(f"wrote {path}")
     return 0

@@ -345,3 +345,37 @@ def write_model_card(model: str | Path, metrics: dict[str, Any], others: dict[st
     path = d / "MODEL_CARD.md"
     path.write_text(model_card(meta), encoding="utf-8")
     return path
+
+
+def plot_noise_sweep(path: str | Path, sweep: dict[str, Any]) -> Path:
+    """The noise sweep's figure (:func:`twin.learn.sensing.noise_sweep`, as its ``to_dict``): loaded-roller
+    median and p99 error against the probe noise, every estimator beside the raw-input baseline, through the
+    GNN (solid) and the contact law (dashed)."""
+    levels = np.asarray(sweep["levels_m"]) * 1e6
+    fig = Figure(figsize=(11, 4.2))
+    for ax, key, title in ((fig.add_subplot(1, 2, 1), "loaded_median_pct", "loaded rollers, median abs error"),
+                           (fig.add_subplot(1, 2, 2), "loaded_p99_pct", "loaded rollers, p99 abs error")):
+        for i, path_name in enumerate(sweep["results"][0]):
+            colour = f"C{i}"
+            for kind, style in (("gnn", "-"), ("contact_law", "--")):
+                if kind not in sweep["results"][0][path_name]:
+                    continue
+                vals = [max(r[path_name][kind][key], 1e-9) for r in sweep["results"]]
+                label = f"{'baseline (raw inputs)' if path_name == 'raw' else path_name + ' estimator'}, " \
+                        f"{'GNN' if kind == 'gnn' else 'contact law'}"
+                ax.plot(levels, vals, style, marker="o", color=colour, label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("probe noise per axis (um)")
+        ax.set_ylabel("%")
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+    fig.axes[0].legend(fontsize=7)
+    s = sweep["sensor"]
+    fig.suptitle(f"Z = {sweep['case']['n_rollers']}, paper profile at {sweep['case']['load_N'] / 1000:g} kN, "
+                 f"{sweep['case']['speed_rpm']:g} rpm; accelerometers {s['noise_acc']:g} m/s^2, load cell "
+                 f"{s['noise_force']:g} N (0 um: every channel exact)", fontsize=9)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out
