@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from infer_node.node import InferNode, load_estimator
+from twin.physics.sensors import DEFAULT_METHOD, METHODS
 from twin.service import node_cli, zenoh_io
 
 
@@ -19,6 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="'default' (the shipped model) or a model path (default: default)")
     p.add_argument("--threads", type=int, default=1, metavar="N",
                    help="torch intra-op threads (default 1: the other nodes need the other core)")
+    p.add_argument("--estimator", choices=METHODS, default=DEFAULT_METHOD,
+                   help="state estimator in front of the model (default %(default)s: the bearing's equations; raw: "
+                        "the readings as they come, the baseline)")
     return p
 
 
@@ -30,7 +34,8 @@ def _run(args: argparse.Namespace) -> int:
     est = load_estimator(args.model)
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+        InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period,
+                  method=args.estimator).run(stop)
     return 0
 
 

@@ -6,16 +6,20 @@ import logging
 import threading
 import time
 from collections import deque
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import zenoh
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
+from twin.physics.sensors import DEFAULT_METHOD, Measurements
 from twin.service import defaults, wire
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import RESTART_SILENCE_S, SEQ_WINDOW, Rejects, SeqTracker
+
+if TYPE_CHECKING:
+    from twin.physics.state_estimation import EstimatorSettings, StateEstimator
 
 log = logging.getLogger("twin.infer")
 
@@ -43,7 +47,9 @@ def load_estimator(spec: str) -> Estimator:
 class InferNode:
     """One batch prediction per state block, answered on roller_loads and ring_forces with its seq.
 
-    Each sample's graph is built at the block's own roller angles (the turning bearing). The node
+    Each sample's graph is built at the block's own roller angles (the turning bearing), from the ring states a
+    causal state estimator (:mod:`twin.physics.state_estimation`, ``estimator_settings``; one per stream, reset
+    by :meth:`reset_stream` when the stream restarts) makes of the block's measured channels. The node
     never stops on bad input: every payload that breaks the wire contract, repeats or
     reorders ``seq``, or makes the model fail is counted by reason, logged, and skipped.
     """
@@ -51,12 +57,18 @@ class InferNode:
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
                  max_block: int = wire.NODE_MAX_BLOCK, restart_silence: float = RESTART_SILENCE_S,
-                 seq_window: int = SEQ_WINDOW, sample_period: float | None = None):
+                 seq_window: int = SEQ_WINDOW, sample_period: float | None = None,
+                 estimator_settings: EstimatorSettings | None = None, method: str = DEFAULT_METHOD):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
         self.stats_period = stats_period
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
         self.sample_period = sample_period
+        from twin.physics.state_estimation import EstimatorSettings  # numba: only where the node runs
+
+        self.estimator_settings = estimator_settings or EstimatorSettings(method=method)
+        #: the stream's state estimator (made at its first block, at that block's dt)
+        self.state_estimator: StateEstimator | None = None
         self.rejects = Rejects(log)
         self.seq = SeqTracker(window=seq_window, restart_silence=restart_silence)
         self.blocks = 0
@@ -109,11 +121,15 @@ class InferNode:
             log.warning("%d state block(s) missing before seq %d", gap, state.seq)
         if self.seq.restarts > restarts:
             log.warning("state stream restarted (seq back to 0)")
+            self.reset_stream()
         t = time.perf_counter()
         try:
-            pred = self.est.predict(self.cfg, state["ir_pos"], state["ir_vel"], state["or_pos"], state["or_vel"],
-                                    state["f_ext"], roller_angles=state["roller_angles"])
-            loads, rings = wire.prediction_messages(state, pred, self.est.model_id, sent=time.time())
+            se = self._stream_estimator(state.dt)
+            meas = Measurements(*(state[k] for k in ("ir_pos", "or_pos", "ir_acc", "or_acc", "f_ext")))
+            s = se.update(meas, state["roller_angles"])
+            pred = self.est.predict(se.cfg, s.ir_pos, s.ir_vel, s.or_pos, s.or_vel, s.f_ext,
+                                    roller_angles=state["roller_angles"])
+            loads, rings = wire.prediction_messages(state, pred, self.est.model_id, sent=time.time(), estimate=s)
             out = wire.encode(loads), wire.encode(rings)
         except (ValueError, RuntimeError) as exc:  # TwinError from the model or the encoder, torch errors
             self.rejects.add("model_error", str(exc))
@@ -127,6 +143,20 @@ class InferNode:
                 self._latency.append(time.time() - state.sent)
         return out
 
+    def reset_stream(self) -> None:
+        """Forget the stream's estimator state (a new stream: today a seq back to 0, see SeqTracker.restarts)."""
+        if self.state_estimator is not None:
+            self.state_estimator.reset()
+
+    def _stream_estimator(self, dt: float) -> StateEstimator:
+        """The stream's state estimator at sample period ``dt`` (s): made at the first block, anew if dt changes."""
+        from twin.physics.state_estimation import StateEstimator
+
+        se = self.state_estimator
+        if se is None or se.cfg.sample_period != dt:
+            se = self.state_estimator = StateEstimator(self.cfg.replace(sample_period=dt), self.estimator_settings)
+        return se
+
     def warm_up(self, n: int = 64) -> None:
         """One throw-away prediction (at the stationary roller angles), so the first live block does not pay for
         lazy initialisation; TwinError if the estimator takes no per-sample roller angles."""
@@ -134,6 +164,10 @@ class InferNode:
         angles = np.tile(self.cfg.roller_angles(), (n, 1))
         try:
             self.est.predict(self.cfg, z, z, z, z, z, roller_angles=angles)
+            from twin.physics.state_estimation import StateEstimator
+
+            probe = StateEstimator(self.cfg, self.estimator_settings)  # compile / load the estimator's kernels
+            probe.update(Measurements(z, z, z, z, z), angles)
         except TypeError as exc:
             raise TwinError(f"the estimator cannot place the rollers of a turning bearing (predict(..., "
                             f"roller_angles=...) failed: {exc}); update twin.learn") from exc

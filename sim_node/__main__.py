@@ -26,7 +26,8 @@ def _run(args: argparse.Namespace) -> int:
     settings = SimSettings(bearing_id=args.bearing_id, profile=args.profile, load=args.load, period_s=args.period,
                            frequency=args.frequency, shaft_speed=args.speed_rpm * RPM, run_up_s=args.run_up,
                            speed=args.speed, block=args.block, duration=args.duration,
-                           stats_period=args.stats_period, wait_subscribers=args.wait_subscribers)
+                           stats_period=args.stats_period, wait_subscribers=args.wait_subscribers,
+                           sensors=node_cli.sensor_from_args(args))
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         SimNode(session, cfg, settings).run(stop)

@@ -17,6 +17,7 @@ from twin.errors import TwinError
 from twin.physics.contact import RPM
 from twin.physics.paper import DEFAULT_LOAD
 from twin.physics.profiles import PROFILES, LoadProfile, shaft_speeds
+from twin.physics.sensors import SensorSpec, measure, true_channels
 from twin.physics.simulator import Simulator, check_dent_resolution
 from twin.service import defaults, wire
 from twin.service.node import NodeRuntime, Ticker
@@ -48,6 +49,8 @@ class SimSettings:
     stats_period: float = defaults.STATS_PERIOD
     #: s to wait for a subscriber on state and truth before the first block (0 = start at once)
     wait_subscribers: float = defaults.WAIT_SUBSCRIBERS
+    #: the sensors whose readings the state blocks carry (noise continuous across blocks: keyed by sample index)
+    sensors: SensorSpec = SensorSpec()
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -134,6 +137,9 @@ class SimNode:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)
+            ss = self.s.sensors
+            log.info("sensors: probes %g m, accelerometers %g m/s^2, load cell %g N (seed %d)", ss.noise_pos,
+                     ss.noise_acc, ss.noise_force, ss.seed)
             log.info("publishing %s blocks of %d samples at %.6g Hz (%s, F0 = %g N, %g rpm%s, speed %g)",
                      "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.s.profile,
                      self.s.load, self.s.shaft_speed / RPM,
@@ -141,7 +147,8 @@ class SimNode:
             t_start = time.monotonic()
             stats_tick = Ticker(self.s.stats_period, start=t_start)
             while not stop.is_set() and (total is None or self.seq < total):
-                f = self.profile.forces(self.sim.sample, n, self.cfg.sample_period)
+                first = self.sim.sample
+                f = self.profile.forces(first, n, self.cfg.sample_period)
                 block = self.sim.advance(f, self.s.shaft_speeds(self.sim.sample, n, self.cfg.sample_period))
                 sim_end = self.sim.sample * self.cfg.sample_period  # the block is "measured" by then
                 if self.s.speed > 0:
@@ -149,7 +156,9 @@ class SimNode:
                     if wait > 0 and stop.wait(wait):
                         break
                 now = time.time()
-                state = wire.state_message(bid, self.seq, self.cfg, block, sent=now)
+                meas = measure(self.s.sensors, true_channels(self.cfg, block.ir_pos, block.or_pos, block.ir_force,
+                                                             block.or_force, block.f_ext), start=first)
+                state = wire.state_message(bid, self.seq, self.cfg, block, meas, sent=now)
                 pub_state.put(wire.encode(state))
                 pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
                 with self._lock:

@@ -14,7 +14,9 @@ import numpy as np
 import zenoh
 
 from twin.config import BearingConfig
+from twin.physics.sensors import SensorSpec
 from twin.physics.simulator import observe
+from twin.physics.state_estimation import EstimatorSettings
 from twin.service import zenoh_io
 
 
@@ -114,3 +116,8 @@ class ExactEstimator:
             inner = cage / cfg.cage_ratio
         b = observe(cfg, states, f_ext, np.zeros(len(f_ext)), cage_angle=cage, inner_angle=inner)
         return ExactPrediction(b.roller_loads, b.contact_forces, b.ir_force, b.or_force)
+
+
+#: exact sensors for a simulator, and an inference node's estimator told so: plumbing tests compare with the truth
+EXACT_SENSORS = SensorSpec(0.0, 0.0, 0.0)
+EXACT_ESTIMATION = EstimatorSettings(noise_pos=0.0, noise_acc=0.0, noise_force=0.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+from livehelp import EXACT_ESTIMATION, EXACT_SENSORS, ExactEstimator, free_port, node_thread, router, session, wait_for
 from rerun.chunk import RrdReader
 
 from infer_node.node import InferNode
@@ -43,13 +43,15 @@ def test_pipeline_every_block_answered_and_recorded(tmp_path):
     blocks, n = 12, 50
     with router(port), session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_sim, session(ep) as s_cli:
         inbox = zenoh_io.Inbox(s_cli, "twin/**")
-        infer = InferNode(s_inf, CFG, est)
+        # exact sensors, and an estimator told so: the plumbing is checked against the truth to float rounding
+        infer = InferNode(s_inf, CFG, est, estimator_settings=EXACT_ESTIMATION)
         rec = RecorderNode(s_viz, CFG, Recorder(CFG, "b0", tmp_path / "t.rrd"))
         with node_thread(infer.run), node_thread(rec.run) as stop_viz:
             assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_cli, "b0", timeout=0.5)))
             client = zenoh_io.ZenohOptions(mode="client", connect=(ep,))  # as `python -m twin.service.health` asks
             assert health.alive(client, "viz", "b0", 1.0) and not health.alive(client, "sim", "b0", 0.5)
-            sim = SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period))
+            sim = SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period,
+                                                  sensors=EXACT_SENSORS))
             assert sim.run(stop_viz) == blocks
             assert wait_for(lambda: rec.recorder.paired == blocks)
             info = zenoh_io.query_info(s_cli, "b0")
@@ -64,8 +66,10 @@ def test_pipeline_every_block_answered_and_recorded(tmp_path):
         st, tr, ld, rg = (by[k][seq] for k in wire.KINDS)
         assert tr.t0 == st.t0 == ld.t0 and tr.n == st.n == ld.n == rg.n == n
         assert ld.model == "exact-physics"
-        np.testing.assert_allclose(ld["roller_loads"], tr["roller_loads"], rtol=1e-9, atol=1e-6)
-        np.testing.assert_allclose(rg["or_force"], tr["or_force"], rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(ld["roller_loads"], tr["roller_loads"], rtol=1e-6, atol=1e-3)
+        np.testing.assert_allclose(rg["or_force"], tr["or_force"], rtol=1e-6, atol=0.05)
+        np.testing.assert_allclose(rg["or_pos"], tr["or_pos"], rtol=0, atol=1e-11)  # the estimate it was fed
+        np.testing.assert_array_equal(st["ir_pos"], tr["ir_pos"])  # exact probes
     assert est.calls == [64] + [n] * blocks  # the warm-up, then one batch per block
     # the recording holds every sample of truth and prediction for every roller
     t_expected = np.arange(blocks * n) * CFG.sample_period
@@ -87,14 +91,17 @@ def test_turning_bearing_answered_at_each_samples_roller_angles():
     blocks, n, rpm = 8, 50, 3000.0
     with router(port), session(ep) as s_inf, session(ep) as s_sim, session(ep) as s_cli:
         inbox = zenoh_io.Inbox(s_cli, "twin/*/b0")
-        infer = InferNode(s_inf, cfg, est)
+        # the raw path: the bearing estimator assumes the healthy contact law, and this bearing is dented
+        infer = InferNode(s_inf, cfg, est, method="raw")
         with node_thread(infer.run) as stop:
             assert wait_for(lambda: "infer" in zenoh_io.query_info(s_cli, "b0", timeout=0.5))
             sim = SimNode(s_sim, cfg, SimSettings(speed=0, block=n, duration=blocks * n * cfg.sample_period,
-                                                  shaft_speed=rpm * RPM, wait_subscribers=5))
+                                                  shaft_speed=rpm * RPM, wait_subscribers=5,
+                                                  sensors=EXACT_SENSORS))
             assert sim.run(stop) == blocks
             assert wait_for(lambda: infer.stats()["blocks"] == blocks)
-            got = drain(inbox)
+            got: list[tuple[str, bytes]] = []  # the node counts a block before its answer reaches the client
+            assert wait_for(lambda: got.extend(drain(inbox)) or sum("roller_loads" in k for k, _ in got) >= blocks)
         inbox.close()
     assert sim.stats()["rpm"] == pytest.approx(rpm) and sim.stats()["target_rpm"] == pytest.approx(rpm)
     msgs = [wire.decode(p, kind=wire.kind_of_key(k), n_rollers=15) for k, p in got]
@@ -155,10 +162,11 @@ def test_shipped_model_over_the_wire_matches_truth(one_torch_thread):
     blocks, n = 60, 50  # 3 s at 1 kHz: the paper profile's F0 -> 2 F0 -> F0 cycle
     with router(port), session(ep) as s_inf, session(ep) as s_sim, session(ep) as s_cli:
         inbox = zenoh_io.Inbox(s_cli, "twin/*/b0")
-        infer = InferNode(s_inf, CFG, est)
+        infer = InferNode(s_inf, CFG, est, estimator_settings=EXACT_ESTIMATION)
         with node_thread(infer.run) as stop:
             assert wait_for(lambda: "infer" in zenoh_io.query_info(s_cli, "b0", timeout=0.5), timeout=30)
-            SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period)).run(stop)
+            SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period,
+                                            sensors=EXACT_SENSORS)).run(stop)
             assert wait_for(lambda: infer.stats()["blocks"] == blocks, timeout=120), infer.stats()
             got = drain(inbox)
         inbox.close()

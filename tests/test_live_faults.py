@@ -64,7 +64,7 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
     good = state_payloads(4)
     doc = orjson.loads(good[1])
     z14 = state_payloads(2, CFG.replace(n_rollers=14))[1]
-    big = b'{"schema": "twin.state.v2", "pad": "' + b"x" * (wire.MAX_PAYLOAD_BYTES + 10) + b'"}'
+    big = b'{"schema": "twin.state.v3", "pad": "' + b"x" * (wire.MAX_PAYLOAD_BYTES + 10) + b'"}'
     nan_row = [[float("nan"), 0.0]] + doc["ir_pos"][1:]
     v1 = {k: v for k, v in doc.items() if k not in ("shaft_speed", "cage_angle")}
     v1.update(schema="twin.state.v1", roller_angles=CFG.roller_angles().tolist())  # as a v1 simulator sent it
@@ -72,13 +72,13 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
     still[:, 3] -= np.array(doc["cage_angle"])  # roller 3 does not turn with the cage
     sequence = [
         ("ok", good[0]),
-        ("malformed_json", b'{"schema": "twin.state.v2", "seq": '),
-        ("unknown_schema", tamper(good[1], schema="twin.state.v3")),
+        ("malformed_json", b'{"schema": "twin.state.v3", "seq": '),
+        ("unknown_schema", tamper(good[1], schema="twin.state.v4")),
         ("unknown_schema", orjson.dumps(v1)),
         ("bad_shape", tamper(good[1], ir_pos=[[0.0, 0.0, 0.0]] * N)),
         ("bad_shape", tamper(good[1], f_ext=doc["f_ext"][:-1])),
         ("non_finite", tamper(good[1], ir_pos=nan_row)),
-        ("non_finite", orjson.dumps({**doc, "or_vel": [[None, 0.0]] * N})),
+        ("non_finite", orjson.dumps({**doc, "or_acc": [[None, 0.0]] * N})),
         ("non_finite", tamper(good[1], t0=float("inf"))),
         ("wrong_rollers", z14),
         ("bad_angles", tamper(good[1], roller_angles=still.tolist())),

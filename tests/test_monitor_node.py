@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import jsonschema
 import numpy as np
 import orjson
 import pytest
-from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+from livehelp import EXACT_SENSORS, ExactEstimator, free_port, node_thread, router, session, wait_for
 
 from infer_node.node import InferNode
 from monitor_node.node import MonitorNode
@@ -73,7 +74,9 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
     n_blocks = 80  # 4 s at 1 kHz
     with (router(port), session(ep) as s_inf, session(ep) as s_mon, session(ep) as s_sim, session(ep) as s_cli):
         inbox = zenoh_io.Inbox(s_cli, "twin/*/b0")
-        infer = InferNode(s_inf, CFG, ExactEstimator())
+        # exact readings through the raw path: the detection as measured before sensors (with noise and the bearing
+        # estimator, which assumes the healthy contact law, the thresholds are not measured yet)
+        infer = InferNode(s_inf, CFG, ExactEstimator(), method="raw")
         mon = MonitorNode(s_mon, CFG)
         with node_thread(infer.run) as stop, node_thread(mon.run):
             assert wait_for(lambda: {"infer", "monitor"} <= set(zenoh_io.query_info(s_cli, "b0", timeout=0.5)))
@@ -83,7 +86,8 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
             assert health.alive(client, "monitor", "b0", 1.0)
             for run, cfg in enumerate((DENTED, CFG), start=1):
                 settings = SimSettings(speed=0, block=BLOCK, duration=n_blocks * BLOCK * CFG.sample_period,
-                                       shaft_speed=RPM_DEMO * RPM, period_s=300.0, wait_subscribers=5)
+                                       shaft_speed=RPM_DEMO * RPM, period_s=300.0, wait_subscribers=5,
+                                       sensors=EXACT_SENSORS)
                 assert SimNode(s_sim, cfg, settings).run(stop) == n_blocks
                 assert wait_for(lambda want=run * n_blocks: mon.stats()["paired"] == want)
             info = zenoh_io.query_info(s_cli, "b0")["monitor"]
@@ -120,7 +124,9 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
     assert healthy[-1]["life_consumed"] == pytest.approx(200 / (healthy[-1]["l10"] * 1e6), rel=0.01)
     assert [a["event"] for a in alerts] == ["finding", "finding_cleared"] and [a["seq"] for a in alerts] == [0, 1]
     assert alerts[0]["kind"] == "outer" and alerts[0]["active"] and alerts[0]["t"] == 1.0
-    assert "90.0 deg" in alerts[0]["reason"] and "restarted" in alerts[1]["reason"]
+    # located at the top (90.1 deg through the raw path's finite-difference velocities, 90.0 with exact ones)
+    located = re.search(r"at ([0-9.]+) deg", alerts[0]["reason"])
+    assert located and abs(float(located.group(1)) - 90.0) <= 0.2 and "restarted" in alerts[1]["reason"]
     st = info["stats"]
     assert st["published"] == {"health": 8, "alerts": 2} and st["restarts"] == 1 and st["rejected_total"] == 0
     assert st["findings"] == [] and st["min_s0"] == pytest.approx(6.8, abs=0.1) and st["unpaired"] == 0
@@ -138,7 +144,7 @@ def test_monitor_node_counts_and_survives_bad_input():
             assert wait_for(lambda: all(p.matching_status.matching for p in pubs.values()))
             state = orjson.loads(wire.encode(good[0]))
             pubs["state"].put(b"{not json")
-            pubs["truth"].put(orjson.dumps({**state, "schema": "twin.state.v2"}))  # a state on the truth key
+            pubs["truth"].put(orjson.dumps({**state, "schema": "twin.state.v3"}))  # a state on the truth key
             pubs["state"].put(orjson.dumps({**state, "schema": "twin.state.v1"}))
             pubs["state"].put(orjson.dumps({**state, "bearing_id": "b1"}))
             pubs["state"].put(orjson.dumps({**state, "shaft_speed": [-1.0] * BLOCK}))
@@ -222,7 +228,7 @@ def documents() -> dict[str, dict]:
 @pytest.mark.parametrize("kind", wire.MONITOR_KINDS)
 def test_documents_round_trip_and_match_their_schema_files(documents, kind):
     doc = documents[kind]
-    assert doc["schema"] == f"twin.{kind}.v2"
+    assert doc["schema"] == f"twin.{kind}.v3"
     schema_validator(kind).validate(doc)
     again = wire.decode_document(wire.encode_document(kind, {k: v for k, v in doc.items() if k != "schema"}),
                                  kind=kind, bearing_id="b0")
@@ -239,8 +245,8 @@ def test_documents_round_trip_and_match_their_schema_files(documents, kind):
     ("health", {"findings": [{"kind": "outer"}]}, "bad_field"),
     ("health", {"bearing_id": "b1"}, "wrong_bearing"),
     ("health", {"schema": "twin.health.v1"}, "unknown_schema"),
-    ("alerts", {"schema": "twin.alerts.v3"}, "unknown_schema"),
-    ("alerts", {"schema": "twin.health.v2"}, "unknown_schema"),  # a health document on the alerts key
+    ("alerts", {"schema": "twin.alerts.v4"}, "unknown_schema"),
+    ("alerts", {"schema": "twin.health.v3"}, "unknown_schema"),  # a health document on the alerts key
     ("alerts", {"event": "boom"}, "bad_field"),
     ("alerts", {"kind": "cage"}, "bad_field"),
     ("alerts", {"active": 1}, "bad_field"),

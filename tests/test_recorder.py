@@ -85,7 +85,7 @@ def messages(cfg: BearingConfig, seq: int, q: np.ndarray, cage: float | None = N
     t0, dt, z = seq * N * cfg.sample_period, cfg.sample_period, cfg.n_rollers
     f = np.tile([0.0, -13000.0], (N, 1))
     pos = np.tile([0.0, -2.6e-3], (N, 1))
-    arrays = {"ir_pos": pos, "ir_vel": np.zeros((N, 2)), "or_pos": pos - [0.0, 2e-5], "or_vel": np.zeros((N, 2)),
+    arrays = {"ir_pos": pos, "ir_acc": np.zeros((N, 2)), "or_pos": pos - [0.0, 2e-5], "or_acc": np.zeros((N, 2)),
               "f_ext": f}
     if cage is None:
         arrays["roller_angles"] = cfg.roller_angles()
@@ -96,10 +96,13 @@ def messages(cfg: BearingConfig, seq: int, q: np.ndarray, cage: float | None = N
     qn = np.tile(q, (N, 1))
     ir, orf = np.tile([1.0, 2.0], (N, 1)), np.tile([-3.0, 40.0], (N, 1))
     return [wire.Message("state", "b0", seq, t0, dt, arrays),
-            wire.Message("truth", "b0", seq, t0, dt, {"roller_loads": qn * 1.001, "ir_force": ir, "or_force": orf}),
+            wire.Message("truth", "b0", seq, t0, dt, {"roller_loads": qn * 1.001, "ir_force": ir, "or_force": orf,
+                                                       "ir_pos": pos, "ir_vel": np.zeros((N, 2)),
+                                                       "or_pos": pos - [0.0, 2e-5], "or_vel": np.zeros((N, 2))}),
             wire.Message("roller_loads", "b0", seq, t0, dt, {"roller_loads": qn,
                                                               "contact_forces": np.zeros((N, z, 2))}, model="m"),
-            wire.Message("ring_forces", "b0", seq, t0, dt, {"ir_force": ir - [0.5, 0.25], "or_force": orf + 2.0},
+            wire.Message("ring_forces", "b0", seq, t0, dt, {"ir_force": ir - [0.5, 0.25], "or_force": orf + 2.0,
+                                                             "ir_pos": pos, "or_pos": pos - [0.0, 2.1e-5]},
                          model="m")]
 
 
@@ -155,6 +158,10 @@ def test_blueprint_has_every_panel():
         "health/s0": (rrb.TimeSeriesView, "s0"),
         "spectrum": (rrb.Spatial2DView, "spectrum"),
         "health/log": (rrb.TextLogView, "alerts"),
+        # sensors: measured vs estimated vs true positions, the estimator's vs the baseline's load error
+        "sensors/outer_y_um": (rrb.TimeSeriesView, "measured (grey) vs estimated"),
+        "sensors/relative_y_um": (rrb.TimeSeriesView, "measured vs estimated vs true"),
+        "sensors/error_pct": (rrb.TimeSeriesView, "baseline"),
     }
     assert sorted(by_origin) == sorted(expected) and len(vs) == len(expected)
     for origin, (kind, words) in expected.items():
@@ -333,7 +340,7 @@ def health_doc(t1: float, findings: list[dict], s0: float = 6.8, seq: int = 0) -
     """A health document as the monitor node publishes it (raw detector at 1 kHz, 3000 rpm)."""
     amp = np.full(500, 0.01)
     amp[312] = 190.0  # the BPFO line, at 1 Hz per value
-    return {"schema": "twin.health.v2", "bearing_id": "b0", "seq": seq, "t0": max(0.0, t1 - 3.0), "t1": t1,
+    return {"schema": "twin.health.v3", "bearing_id": "b0", "seq": seq, "t0": max(0.0, t1 - 3.0), "t1": t1,
             "model": "m", "samples": 3000, "sample_rate": 1000.0, "mean_rpm": 3000.0,
             "max_contact_pressure": 4000e6 / math.sqrt(s0), "min_s0": s0, "s0_limit": 2.0, "radial_load": 13000.0,
             "load_zone": math.pi, "frequencies": {"shaft": 50.0, "ftf": 20.8, "bpfo": 312.02, "bpfi": 437.98,
@@ -356,7 +363,7 @@ def test_health_and_alerts_are_recorded(tmp_path):
     for k, t in enumerate((1.0, 2.0, 3.0)):
         rec.add_document("health", wire.decode_document(orjson.dumps(health_doc(t, [OUTER] if k else [], seq=k)),
                                                         kind="health"))
-    alert = {"schema": "twin.alerts.v2", "bearing_id": "b0", "seq": 0, "t": 2.0, "event": "finding", "active": True,
+    alert = {"schema": "twin.alerts.v3", "bearing_id": "b0", "seq": 0, "t": 2.0, "event": "finding", "active": True,
              "kind": "outer", "reason": "outer defect at 90.0 deg", "value": 190.0, "limit": 3.9}
     rec.add_document("alerts", wire.decode_document(orjson.dumps(alert), kind="alerts"))
     rec.close()
@@ -400,3 +407,20 @@ def test_recorder_node_takes_monitor_documents_and_counts_bad_ones(tmp_path):
     node.recorder.close()
     st = node.stats()
     assert st["documents"] == {"health": 1} and st["rejected"] == {"bad_field": 1, "unknown_schema": 1}
+
+
+def test_sensor_panels_show_measured_estimated_true_and_both_errors(tmp_path):
+    """The sensors column gets the three position traces and the estimator's and the baseline's error, whose
+    values are the GNN's and the contact law's on the measured positions against the truth."""
+    q = np.zeros(CFG.n_rollers)
+    q[CFG.top_roller()] = 3000.0
+    q[CFG.top_roller() - 1] = 2900.0
+    path, rec = record(tmp_path, [messages(CFG, k, q, cage=0.1 * k) for k in range(3)])
+    assert rec.paired == 3
+    assert rec.last_error_pct is not None and rec.last_baseline_error_pct is not None
+    # the baseline's contact law on the fixture's 20 um approach differs from its loads: a finite error
+    assert 0 < rec.last_baseline_error_pct < 1e6
+    text = path.read_bytes()
+    for entity in ("sensors/outer_y_um/measured", "sensors/outer_y_um/estimated", "sensors/outer_y_um/true",
+                   "sensors/relative_y_um/true", "sensors/error_pct/estimator", "sensors/error_pct/baseline"):
+        assert entity.encode() in text, entity

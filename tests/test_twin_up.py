@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
+import pytest
 import zenoh
 from livehelp import free_port
 from test_live import rrd_rows
@@ -19,10 +21,11 @@ from twin.learn.metrics import load_metrics
 from twin.service import wire
 
 RATE, BLOCK, DURATION = 1000, 50, 3.0
-#: about twice the loaded-roller error of the shipped model measured on this stream, the demo's healthy bearing at
-#: 3000 rpm (median 0.0095 %, p99 0.039 %; at 0 rpm it was 0.0103 / 0.0282 %; the stream and the model are
-#: deterministic)
-LIVE_MEDIAN_PCT, LIVE_P99_PCT = 0.02, 0.08
+#: about 1.4 times the loaded-roller error measured on this stream, the demo's healthy bearing at 3000 rpm with the
+#: default sensor noise through the bearing estimator and the shipped model (median 0.0321 %, p99 0.697 %, the same
+#: as `twin evaluate --noise`'s 1 kHz run; the raw-input baseline gives 1.7 % / 40 %; with exact readings it was
+#: 0.0095 / 0.039 %; the stream, its noise and the model are deterministic)
+LIVE_MEDIAN_PCT, LIVE_P99_PCT = 0.045, 1.0
 
 
 def open_client(endpoint: str, timeout: float = 30.0) -> zenoh.Session:
@@ -111,8 +114,7 @@ def test_twin_up_end_to_end(tmp_path):
     from rerun.chunk import RrdReader
 
     assert len(RrdReader(rrd).blueprints()) == 1
-    # the live estimates are as accurate as the shipped model's evaluation (README: median 0.0097 %,
-    # p99 0.049 % on the paper's test case), measured against the truth an outside client received
+    # the live estimates from the noisy measured channels, against the truth an outside client received
     assert [m.seq for m in truth] == list(range(blocks))
     q_true = np.concatenate([m["roller_loads"] for m in truth])
     q_pred = np.concatenate([m["roller_loads"] for m in received])
@@ -124,7 +126,11 @@ def test_twin_up_end_to_end(tmp_path):
     assert err and max(err) < 0.1  # the summary line's median error, printed to 2 decimals
     # the monitor ran too: health once a second of stream (s0 6.8 at F0 = 13 kN, 3.4 once the window holds 2 F0),
     # no finding on the healthy bearing, recorded with its panels
-    assert "health s0 6.83 findings: none" in out and "health s0 3.42 findings: none" in out.splitlines()[-2]
+    # (from the noisy readings: within 1 % of the exact stream's 6.83 and 3.42)
+    s0_lines = [float(v) for v in re.findall(r"health s0 ([0-9.]+) findings: none", out)]
+    assert s0_lines and max(s0_lines) == pytest.approx(6.83, rel=0.01)
+    last = re.search(r"health s0 ([0-9.]+) findings: none", out.splitlines()[-2])
+    assert last and float(last.group(1)) == pytest.approx(3.42, rel=0.01)
     t_h, s0 = scalars(rrd, "health/s0")
     assert len(t_h) >= 2 and np.allclose(np.diff(t_h), 1.0)
     assert abs(s0[0, 0] - 6.83) < 0.02 and abs(s0[1, 0] - 3.42) < 0.02 and np.all(s0[:, 1] == 2.0)

@@ -37,7 +37,7 @@ def messages() -> dict[str, wire.Message]:
 
 
 def validator(name: str) -> jsonschema.Draft202012Validator:
-    """A validator of the shipped schema file ``twin.<name>.v2.json`` (itself checked against draft 2020-12)."""
+    """A validator of the shipped schema file ``twin.<name>.v3.json`` (itself checked against draft 2020-12)."""
     schema = json.loads((schemas.SCHEMA_DIR / f"twin.{name}.v{V}.json").read_text())
     jsonschema.Draft202012Validator.check_schema(schema)
     return jsonschema.Draft202012Validator(schema)
@@ -50,7 +50,7 @@ def test_schema_files_are_generated_from_the_wire_module():
 
     files = schemas.schema_files()
     wire_kinds = (*wire.KINDS, *wire.MONITOR_KINDS, "info")
-    assert V == 2 and sorted(files) == sorted([*(f"twin.{k}.v2.json" for k in wire_kinds), "twin.diagnosis.v1.json"])
+    assert V == 3 and sorted(files) == sorted([*(f"twin.{k}.v3.json" for k in wire_kinds), "twin.diagnosis.v1.json"])
     assert json.loads(files[f"{SCHEMA_ID}.json"]) == report_schema()
     for text in files.values():
         jsonschema.Draft202012Validator.check_schema(json.loads(text))
@@ -70,14 +70,14 @@ def test_schemas_command_check_and_regenerate(tmp_path):
     files = schemas.schema_files()
     for name, text in files.items():
         (tmp_path / name).write_text(text)
-    (tmp_path / "twin.state.v2.json").write_text("{}\n")
-    (tmp_path / "twin.info.v2.json").unlink()
+    (tmp_path / "twin.state.v3.json").write_text("{}\n")
+    (tmp_path / "twin.info.v3.json").unlink()
     (tmp_path / "twin.state.v1.json").write_text("{}\n")  # a file of the previous version
     stale = run("--check", "--dir", str(tmp_path))
     assert stale.returncode == 1
     listed = sorted(line.rsplit("/", 1)[-1] for line in stale.stdout.splitlines())
-    assert listed == ["twin.info.v2.json", "twin.state.v1.json", "twin.state.v2.json"]
-    assert (tmp_path / "twin.state.v2.json").read_text() == "{}\n"  # --check writes nothing
+    assert listed == ["twin.info.v3.json", "twin.state.v1.json", "twin.state.v3.json"]
+    assert (tmp_path / "twin.state.v3.json").read_text() == "{}\n"  # --check writes nothing
     wrote = run("--dir", str(tmp_path))
     assert wrote.returncode == 0 and wrote.stdout.count("wrote ") == len(files)
     assert "twin.state.v1.json" in wrote.stderr  # not the generator's: reported, left alone
@@ -91,7 +91,7 @@ def test_round_trip_and_schema(messages, kind):
     msg = messages[kind]
     data = wire.encode(msg)
     doc = orjson.loads(data)
-    assert doc["schema"] == f"twin.{kind}.v2" and doc["seq"] == 3 and doc["n"] == N and doc["dt"] == 1e-3
+    assert doc["schema"] == f"twin.{kind}.v3" and doc["seq"] == 3 and doc["n"] == N and doc["dt"] == 1e-3
     validator(kind).validate(doc)
     back = wire.decode(data, kind=kind, n_rollers=15, bearing_id="b0")
     assert (back.seq, back.t0, back.dt, back.n, back.model) == (msg.seq, msg.t0, msg.dt, N, msg.model)
@@ -111,7 +111,7 @@ def test_truth_and_predictions_pair_with_their_state(messages):
 
 
 def test_state_carries_the_blocks_rotation(messages):
-    """A v2 state block has the per-sample shaft speed (rad/s), cage angle and roller angles (rad) of its block."""
+    """A state block (since v2) has the per-sample shaft speed (rad/s), cage angle and roller angles (rad)."""
     st = messages["state"]
     assert st["roller_angles"].shape == (N, 15) and st["cage_angle"].shape == st["shaft_speed"].shape == (N,)
     np.testing.assert_array_equal(st["shaft_speed"], 3000 * RPM)
@@ -119,11 +119,43 @@ def test_state_carries_the_blocks_rotation(messages):
     np.testing.assert_allclose(st["cage_angle"], CFG.cage_ratio * 3000 * RPM * t, rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(st["roller_angles"], CFG.roller_angles() + st["cage_angle"][:, None])
     assert st["cage_angle"][-1] > 0.5  # rad: the rollers really moved within the block
-    assert set(wire.ARRAYS["state"]) == {"ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext", "shaft_speed",
+    assert set(wire.ARRAYS["state"]) == {"ir_pos", "or_pos", "ir_acc", "or_acc", "f_ext", "shaft_speed",
                                          "cage_angle", "roller_angles"}
     assert wire.ARRAYS["state"]["shaft_speed"][:2] == ("n", "rad/s")
     assert wire.ARRAYS["state"]["cage_angle"][:2] == ("n", "rad")
     assert wire.ARRAYS["state"]["roller_angles"][:2] == ("nz", "rad")
+
+
+def test_v3_state_carries_measured_channels_and_truth_the_exact_states():
+    """v3: the state block holds the sensors' readings (continuous noise across blocks), no velocities; the truth
+    holds the exact ring states; a v2-style state with velocities is refused (bad_field)."""
+    from twin.physics.sensors import SensorSpec, measure, true_channels
+
+    sim = Simulator(CFG)
+    spec = SensorSpec()
+    msgs = []
+    for seq in range(2):
+        start = sim.sample
+        b = sim.advance(np.tile([0.0, -13000.0], (N, 1)), 3000 * RPM)
+        exact = true_channels(CFG, b.ir_pos, b.or_pos, b.ir_force, b.or_force, b.f_ext)
+        st = wire.decode(wire.encode(wire.state_message("b0", seq, CFG, b, measure(spec, exact, start))),
+                         kind="state", n_rollers=15)
+        tr = wire.decode(wire.encode(wire.truth_message(st, b)), kind="truth", n_rollers=15)
+        np.testing.assert_array_equal(tr["ir_vel"], b.ir_vel)
+        np.testing.assert_array_equal(tr["or_pos"], b.or_pos)
+        np.testing.assert_allclose(st["or_acc"], b.or_force / CFG.outer_mass, rtol=0, atol=1.0)
+        assert 0 < np.std(st["ir_pos"] - b.ir_pos) < 1e-6
+        msgs.append(st)
+    whole = SensorSpec()
+    # the two blocks' noise is the first 2N samples of one stream's
+    from twin.physics.sensors import standard_normal
+
+    noise = np.concatenate([m["ir_pos"] for m in msgs])
+    assert noise.shape == (2 * N, 2) and whole.seed == 0 and standard_normal(0, 0, 0, 2 * N).shape == (2 * N, 2)
+    doc = orjson.loads(wire.encode(msgs[0]))
+    with pytest.raises(wire.WireError) as info:
+        wire.decode(orjson.dumps({**doc, "ir_vel": [[0.0, 0.0]] * N}), kind="state", n_rollers=15)
+    assert info.value.reason == "bad_field"
 
 
 def test_stationary_block_is_valid():
@@ -142,17 +174,17 @@ def v1_state(msg: wire.Message) -> bytes:
     return json.dumps(doc).encode()
 
 
-def test_v1_messages_are_unknown_schema_and_say_the_node_speaks_v2(messages):
+def test_v1_messages_are_unknown_schema_and_say_the_node_speaks_v3(messages):
     """A v1 client's state block (and a v1 info reply) is refused as unknown_schema, naming the version spoken."""
-    with pytest.raises(wire.WireError, match=r"version 1 of the wire contract; this node speaks v2") as info:
+    with pytest.raises(wire.WireError, match=r"version 1 of the wire contract; this node speaks v3") as info:
         wire.decode(v1_state(messages["state"]), kind="state", n_rollers=15)
     assert info.value.reason == "unknown_schema"
     for kind in ("truth", "roller_loads", "ring_forces"):
-        with pytest.raises(wire.WireError, match="speaks v2") as info:
+        with pytest.raises(wire.WireError, match="speaks v3") as info:
             wire.decode(mutate(messages[kind], schema=f"twin.{kind}.v1"), kind=kind)
         assert info.value.reason == "unknown_schema"
     reply = orjson.loads(wire.info_payload("sim", "b0", CFG, None, {}))
-    with pytest.raises(wire.WireError, match="speaks v2") as info:
+    with pytest.raises(wire.WireError, match="speaks v3") as info:
         wire.decode_info(orjson.dumps({**reply, "schema": "twin.info.v1"}))
     assert info.value.reason == "unknown_schema"
 
@@ -193,13 +225,14 @@ def shifted(m: wire.Message, name: str, k: int, by: float, j: int | None = None)
 
 
 BAD = [
-    ("malformed_json", lambda m: b'{"schema": "twin.state.v2", "seq": 1', True),
+    ("malformed_json", lambda m: b'{"schema": "twin.state.v3", "seq": 1', True),
     ("malformed_json", lambda m: b'[1, 2, 3]', True),
     ("unknown_schema", lambda m: mutate(m, schema="twin.state.v1"), True),  # the previous contract
     ("unknown_schema", lambda m: v1_state(m), True),  # a whole v1 block
-    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v3"), True),
+    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v4"), True),
+    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v2"), True),  # the rotating contract before sensors
     ("unknown_schema", lambda m: mutate(m, schema=None), True),
-    ("unknown_schema", lambda m: mutate(m, schema="twin.truth.v2"), True),  # truth schema on a state key
+    ("unknown_schema", lambda m: mutate(m, schema="twin.truth.v3"), True),  # truth schema on a state key
     ("bad_field", lambda m: mutate(m, seq=KeyError), True),
     ("bad_field", lambda m: mutate(m, extra=1), True),
     ("bad_field", lambda m: mutate(m, seq=-1), True),
@@ -224,9 +257,9 @@ BAD = [
     ("bad_shape", lambda m: mutate(m, shaft_speed=[0.0] * (N + 1)), False),
     ("non_finite", lambda m: mutate(m, ir_pos=[[float("nan"), 0.0]] * N), True),
     ("non_finite", lambda m: mutate(m, f_ext=[[float("inf"), 0.0]] * N), True),
-    ("non_finite", lambda m: mutate(m, or_vel=[[None, 0.0]] * N), True),
+    ("non_finite", lambda m: mutate(m, or_acc=[[None, 0.0]] * N), True),
     ("non_finite", lambda m: mutate(m, t0=float("-inf")), True),
-    ("non_finite", lambda m: mutate(m, ir_vel=[[1e999, 0.0]] * N), True),
+    ("non_finite", lambda m: mutate(m, ir_acc=[[1e999, 0.0]] * N), True),
     ("non_finite", lambda m: mutate(m, shaft_speed=[float("nan")] * N), True),
     ("non_finite", lambda m: mutate(m, shaft_speed=[float("inf")] * N), True),
     ("non_finite", lambda m: mutate(m, cage_angle=[None] * N), True),
@@ -335,7 +368,7 @@ def test_keys():
     assert wire.key("health", "b0") == "twin/health/b0" and wire.key("alerts", "b0") == "twin/alerts/b0"
     assert wire.liveliness_key("monitor", "b0") == "twin/alive/b0/monitor"
     assert wire.monitor_kind_of_key("twin/alerts/b0") == "alerts" and wire.monitor_kind_of_key("twin/state/b0") is None
-    assert wire.schema_id("health") == "twin.health.v2" and wire.schema_id("alerts") == "twin.alerts.v2"
+    assert wire.schema_id("health") == "twin.health.v3" and wire.schema_id("alerts") == "twin.alerts.v3"
     with pytest.raises(wire.WireError):
         wire.kind_of_key("twin/health/b0")  # not a data block
     with pytest.raises(TwinError):
@@ -349,9 +382,9 @@ def test_info_reply_matches_schema():
     validator("info").validate(doc)
     validator("info").validate(wire.decode_info(wire.info_payload("monitor", "b0", CFG, None, {})))
     assert BearingConfig.from_dict(doc["config"]) == CFG
-    assert doc["schema"] == "twin.info.v2"
+    assert doc["schema"] == "twin.info.v3"
     with pytest.raises(wire.WireError):
-        wire.decode_info(b'{"schema": "twin.state.v2"}')
+        wire.decode_info(b'{"schema": "twin.state.v3"}')
 
 
 def test_rejects_count_declared_reasons_and_log_without_flooding(caplog):

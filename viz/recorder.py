@@ -42,7 +42,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from twin.config import BearingConfig
-from twin.physics.contact import LOADED_FRACTION
+from twin.physics.contact import LOADED_FRACTION, contact_load
 from twin.physics.paper import DEFAULT_LOAD
 from twin.service import wire
 from twin.service.stream import RESTART_SILENCE_S, Rejects, SeqTracker
@@ -136,6 +136,11 @@ def roller_colors(z: int) -> np.ndarray:
     return np.round(np.array(out) * 255).astype(np.uint8)
 
 
+#: entity of the sensor panels (measured vs estimated vs true, estimator vs baseline error)
+SENSORS = "sensors"
+#: colours of the measured (grey), estimated (orange) and true (blue) traces
+MEASURED_COLOR, ESTIMATED_COLOR = (150, 150, 150), (255, 140, 0)
+
 def _series_style(colors: Any, names: Any, widths: Any) -> rr.SeriesLines:
     return rr.SeriesLines(colors=colors, names=names, widths=widths)
 
@@ -191,10 +196,23 @@ def blueprint(cfg: BearingConfig, q_range: float | None = None) -> rrb.Blueprint
         row_shares=[1.0, 1.0, 1.6, 1.0],
     )
     return rrb.Blueprint(
-        rrb.Horizontal(rollers, drawing, state, condition, column_shares=[1.0, 1.2, 0.8, 1.0]),
+        rrb.Horizontal(rollers, drawing, state, condition, sensor_views(), column_shares=[1.0, 1.2, 0.8, 1.0, 0.9]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed"),
+    )
+
+
+def sensor_views() -> rrb.Vertical:
+    """The sensors column: measured vs estimated vs true ring positions (um; zoom in on time to see the probe
+    noise) and the roller-load error of the estimator's GNN beside the raw-input baseline's contact law."""
+    return rrb.Vertical(
+        rrb.TimeSeriesView(origin=f"{SENSORS}/outer_y_um", name="Outer ring y: measured (grey) vs estimated "
+                                                                "(orange) vs true (blue), um"),
+        rrb.TimeSeriesView(origin=f"{SENSORS}/relative_y_um", name="Ring approach y (inner - outer): measured vs "
+                                                                   "estimated vs true, um"),
+        rrb.TimeSeriesView(origin=f"{SENSORS}/error_pct", name="Median loaded-roller error: estimator + GNN vs "
+                                                               "baseline (contact law on raw probes), %"),
     )
 
 
@@ -263,6 +281,9 @@ class Recorder:
         self._draw_state: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._draw_loads: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
         self._fixed_angles = cfg.roller_angles()
+        # the sensor panels pair a state block's measured positions with the truth and ring_forces of its key
+        self._sense_state: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.last_baseline_error_pct: float | None = None
         self._static()
 
     # -- static parts ---------------------------------------------------------------
@@ -306,6 +327,18 @@ class Recorder:
         rec.log(f"{SPECTRUM}/frame", rr.LineStrips2D([[[0.0, 0.0], [SPECTRUM_W, 0.0]], [[0.0, 0.0], [0.0, SPECTRUM_H]]],
                                                      colors=LABEL_COLOR, radii=0.15, draw_order=1.0), static=True)
         self._static_drawing()
+        self._static_sensors()
+
+    def _static_sensors(self) -> None:
+        """Series styles of the sensor panels (:func:`sensor_views`)."""
+        for panel in ("outer_y_um", "relative_y_um"):
+            for part, colour, width in (("measured", MEASURED_COLOR, 1.0), ("estimated", ESTIMATED_COLOR, PRED_WIDTH),
+                                        ("true", TRUTH_COLOR, TRUTH_WIDTH)):
+                self.rec.log(f"{SENSORS}/{panel}/{part}", _series_style(colour, part, width), static=True)
+        self.rec.log(f"{SENSORS}/error_pct/estimator", _series_style(ESTIMATED_COLOR, "state estimator + GNN", 2.0),
+                     static=True)
+        self.rec.log(f"{SENSORS}/error_pct/baseline", _series_style(MEASURED_COLOR, "baseline: contact law on the "
+                                                                                    "raw probes", 1.0), static=True)
 
     def _static_drawing(self) -> None:
         """Mirror transform, ring outlines, pitch circle, outer-race defects and the colour bar (mm)."""
@@ -407,6 +440,8 @@ class Recorder:
             ang = self._fixed_angles
         self._keep(self._draw_state, key, (ang, np.asarray(msg["f_ext"][-1], dtype=np.float64)))
         self._draw_if_ready(key)
+        if "ir_pos" in msg.arrays and "roller_angles" in msg.arrays:
+            self._keep(self._sense_state, key, (msg["ir_pos"], msg["or_pos"], msg["roller_angles"]))
 
     @staticmethod
     def _keep(d: dict, key: tuple[int, int], value: Any) -> None:
@@ -470,6 +505,33 @@ class Recorder:
         self._errors(truth["roller_loads"], loads["roller_loads"], t)
         self._series("residual/inner", t, truth["ir_force"] - rings["ir_force"])
         self._series("residual/outer", t, truth["or_force"] - rings["or_force"])
+        measured = self._sense_state.pop(key, None)
+        if measured is not None:
+            self._sensors(measured, truth, loads, rings, t)
+
+    def _sensors(self, measured: tuple[np.ndarray, np.ndarray, np.ndarray], truth: wire.Message,
+                 loads: wire.Message, rings: wire.Message, t: np.ndarray) -> None:
+        """Measured (state), estimated (ring_forces) and true (truth) ring positions, and the median loaded-roller
+        error of the GNN on the estimate beside the baseline's: the contact law on the measured positions."""
+        ir_m, or_m, ang = measured
+        if "ir_pos" not in truth.arrays or "ir_pos" not in rings.arrays or len(ir_m) != len(t):
+            return
+        um = 1e6
+        for part, ir, orr in (("measured", ir_m, or_m), ("estimated", rings["ir_pos"], rings["or_pos"]),
+                              ("true", truth["ir_pos"], truth["or_pos"])):
+            self._series(f"{SENSORS}/outer_y_um/{part}", t, orr[:, 1] * um)
+            self._series(f"{SENSORS}/relative_y_um/{part}", t, (ir[:, 1] - orr[:, 1]) * um)
+        rel = ir_m - or_m
+        delta = rel[:, None, 0] * np.cos(ang) + rel[:, None, 1] * np.sin(ang) - self.cfg.clearance
+        base = contact_load(delta, self.cfg.k_roller)
+        qt = truth["roller_loads"]
+        for name, qp in (("estimator", loads["roller_loads"]), ("baseline", base)):
+            med = _median_loaded_error(qt, qp)
+            ok = ~np.isnan(med)
+            if ok.any():
+                self._series(f"{SENSORS}/error_pct/{name}", t[ok], med[ok])
+                if name == "baseline":
+                    self.last_baseline_error_pct = float(med[ok][-1])
 
     def _errors(self, qt: np.ndarray, qp: np.ndarray, t: np.ndarray) -> None:
         """Median and largest percent error over the loaded rollers (truth > 1 % of the sample's largest load)."""
@@ -576,3 +638,13 @@ class Recorder:
             log.warning("%d block(s) still waiting for a partner at shutdown", waiting)
         self.rec.flush()
         self.rec.disconnect()
+
+
+def _median_loaded_error(qt: np.ndarray, qp: np.ndarray) -> np.ndarray:
+    """Median abs % error per sample over its loaded rollers (truth > 1 % of the sample's largest), NaN if none."""
+    loaded = qt > LOADED_FRACTION * qt.max(axis=1, keepdims=True)
+    err = np.where(loaded, np.abs(qp - qt) / np.where(loaded, qt, 1.0) * 100.0, np.nan)
+    out = np.full(len(qt), np.nan)
+    rows = loaded.any(axis=1)
+    out[rows] = np.nanmedian(err[rows], axis=1)
+    return out

@@ -93,6 +93,7 @@ def add_simulator_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
         g.add_argument("--integrator-step", type=positive_float, default=defaults.INTEGRATOR_STEP, metavar="S",
                        help=f"largest RK4 step in s (default {defaults.INTEGRATOR_STEP:g})"),
     ]
+    acts += add_sensor_args(p)
     return acts
 
 

@@ -6,13 +6,15 @@ consecutive samples of one bearing, as JSON (encoding ``application/json``), SI 
 ==================  ===============================  ==============================================
 key expression      schema                           arrays
 ==================  ===============================  ==============================================
-twin/state/<id>     twin.state.v2                    ir_pos, ir_vel, or_pos, or_vel, f_ext (n x 2),
-                                                     shaft_speed, cage_angle (n), roller_angles (n x Z)
-twin/truth/<id>     twin.truth.v2                    roller_loads (n x Z), ir_force, or_force (n x 2)
-twin/roller_loads/  twin.roller_loads.v2             roller_loads (n x Z), contact_forces (n x Z x 2),
+twin/state/<id>     twin.state.v3                    measured: ir_pos, or_pos, ir_acc, or_acc, f_ext
+                                                     (n x 2); exact encoder: shaft_speed, cage_angle (n),
+                                                     roller_angles (n x Z)
+twin/truth/<id>     twin.truth.v3                    roller_loads (n x Z), ir_force, or_force, exact
+                                                     ir_pos, ir_vel, or_pos, or_vel (n x 2)
+twin/roller_loads/  twin.roller_loads.v3             roller_loads (n x Z), contact_forces (n x Z x 2),
 <id>                                                 model
-twin/ring_forces/   twin.ring_forces.v2              ir_force, or_force (n x 2), model
-<id>
+twin/ring_forces/   twin.ring_forces.v3              ir_force, or_force, and the estimated ring centres
+<id>                                                 the model was fed, ir_pos, or_pos (n x 2); model
 twin/info/<id>      twin.info.v2 (queryable reply)   node, config, model card, stats
 twin/health/<id>    twin.health.v2                   condition of the last window (monitor node): stress,
                                                      s0, load, life, characteristic frequencies, findings,
@@ -20,6 +22,22 @@ twin/health/<id>    twin.health.v2                   condition of the last windo
 twin/alerts/<id>    twin.alerts.v2                   one event when s0 falls below its limit or a finding
                                                      appears, and when either clears (:data:`ALERT_SCHEMA`)
 ==================  ===============================  ==============================================
+
+Version 3 (sensors) made the state block what a rig measures: the probes' ring positions, the
+accelerometers' ring accelerations (``ir_acc``, ``or_acc``, m/s^2: net force / mass) and the load cell's
+``f_ext``, all noisy (:mod:`twin.physics.sensors`), with the exact encoder arrays; ring velocities are not
+measured and were removed from the state block (``ir_vel``/``or_vel`` there are ``bad_field``). The exact
+ring positions and velocities moved to the truth block; ring_forces gained the estimated ring centres the
+model was fed (the inference node's state estimate), so a recording can show measured vs estimated vs true.
+
+=============  =============================================  ===========================================
+kind           v2                                             v3
+=============  =============================================  ===========================================
+state          ir_pos, ir_vel, or_pos, or_vel, f_ext (exact)  ir_pos, or_pos, ir_acc, or_acc, f_ext
+                                                              (measured); no velocities
+truth          roller_loads, ir_force, or_force               + ir_pos, ir_vel, or_pos, or_vel (exact)
+ring_forces    ir_force, or_force, model                      + ir_pos, or_pos (estimated)
+=============  =============================================  ===========================================
 
 Version 2 (the rotating bearing) gave every state block its per-sample shaft speed (rad/s), cage
 angle and roller angles (rad, accumulated from 0 at the start of the stream, not wrapped); a
@@ -54,12 +72,13 @@ import orjson
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
+from twin.physics.sensors import true_channels
 
 #: data message kinds, each published on ``twin/<kind>/<bearing_id>``
 KINDS = ("state", "truth", "roller_loads", "ring_forces")
 PREDICTION_KINDS = ("roller_loads", "ring_forces")
 #: version of the whole contract: every schema id ends in ``.v<VERSION>``
-VERSION = 2
+VERSION = 3
 ENCODING = "application/json"
 #: largest accepted payload; bigger messages are rejected before parsing (memory safety)
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
@@ -95,11 +114,11 @@ ANGLE_TOL = 1e-9
 #: per kind: array field -> (shape code, unit, description)
 ARRAYS: dict[str, dict[str, tuple[str, str, str]]] = {
     "state": {
-        "ir_pos": ("n2", "m", "inner-ring centre (x, y)"),
-        "ir_vel": ("n2", "m/s", "inner-ring velocity"),
-        "or_pos": ("n2", "m", "outer-ring centre"),
-        "or_vel": ("n2", "m/s", "outer-ring velocity"),
-        "f_ext": ("n2", "N", "external force on the outer ring"),
+        "ir_pos": ("n2", "m", "measured inner-ring centre (x, y): the probes, noisy"),
+        "or_pos": ("n2", "m", "measured outer-ring centre: the probes, noisy"),
+        "ir_acc": ("n2", "m/s^2", "measured inner-ring acceleration (net force / mass): the accelerometers, noisy"),
+        "or_acc": ("n2", "m/s^2", "measured outer-ring acceleration: the accelerometers, noisy"),
+        "f_ext": ("n2", "N", "measured external force on the outer ring: the load cell, noisy"),
         "shaft_speed": ("n", "rad/s", "shaft (inner-ring) speed w_i, counter-clockwise, >= 0, held over the "
                                       "sample period"),
         "cage_angle": ("n", "rad", "cage angle theta_c = integral of cage_ratio w_i dt, 0 at the start of the "
@@ -111,6 +130,10 @@ ARRAYS: dict[str, dict[str, tuple[str, str, str]]] = {
         "roller_loads": ("nz", "N", "simulated contact load Q_j of each roller"),
         "ir_force": ("n2", "N", "simulated net force on the inner ring (m a)"),
         "or_force": ("n2", "N", "simulated net force on the outer ring (m a)"),
+        "ir_pos": ("n2", "m", "exact inner-ring centre"),
+        "ir_vel": ("n2", "m/s", "exact inner-ring velocity"),
+        "or_pos": ("n2", "m", "exact outer-ring centre"),
+        "or_vel": ("n2", "m/s", "exact outer-ring velocity"),
     },
     "roller_loads": {
         "roller_loads": ("nz", "N", "estimated contact load Q_j of each roller"),
@@ -119,6 +142,8 @@ ARRAYS: dict[str, dict[str, tuple[str, str, str]]] = {
     "ring_forces": {
         "ir_force": ("n2", "N", "estimated net force on the inner ring"),
         "or_force": ("n2", "N", "estimated net force on the outer ring"),
+        "ir_pos": ("n2", "m", "estimated inner-ring centre the model was fed (the state estimate)"),
+        "or_pos": ("n2", "m", "estimated outer-ring centre the model was fed"),
     },
 }
 
@@ -257,27 +282,38 @@ class Message:
         return self.t0 + self.dt * np.arange(self.n)
 
 
-def state_message(bearing_id: str, seq: int, cfg: BearingConfig, block: Any, sent: float | None = None) -> Message:
-    """The state block of a :class:`twin.physics.simulator.SampleBlock`: its ring states, force, and per-sample
-    shaft speed, cage angle and roller angles (the block's own, computed by the simulator for ``cfg``)."""
-    arrays = {k: getattr(block, k) for k in ARRAYS["state"]}
+def state_message(bearing_id: str, seq: int, cfg: BearingConfig, block: Any, meas: Any = None,
+                  sent: float | None = None) -> Message:
+    """The state block of a :class:`twin.physics.simulator.SampleBlock` as measured by ``meas`` (a
+    :class:`twin.physics.sensors.Measurements` of the block: positions, accelerations, force; None: exact
+    readings) with the block's exact per-sample shaft speed, cage angle and roller angles (computed by the
+    simulator for ``cfg``)."""
+    if meas is None:
+        meas = true_channels(cfg, block.ir_pos, block.or_pos, block.ir_force, block.or_force, block.f_ext)
+    arrays = {k: getattr(meas, k) for k in ("ir_pos", "or_pos", "ir_acc", "or_acc", "f_ext")}
+    arrays.update({k: getattr(block, k) for k in ("shaft_speed", "cage_angle", "roller_angles")})
     if arrays["roller_angles"].shape[1:] != (cfg.n_rollers,):
         raise TwinError(f"block has {arrays['roller_angles'].shape[1:]} roller angles, the bearing Z = {cfg.n_rollers}")
     return Message("state", bearing_id, seq, float(block.t[0]), cfg.sample_period, arrays, sent=sent)
 
 
 def truth_message(state: Message, block: Any, sent: float | None = None) -> Message:
-    """The ground truth belonging to ``state`` (same seq, t0, n)."""
-    arrays = {"roller_loads": block.roller_loads, "ir_force": block.ir_force, "or_force": block.or_force}
+    """The ground truth belonging to ``state`` (same seq, t0, n): loads, net forces, exact ring states."""
+    arrays = {k: getattr(block, k) for k in ARRAYS["truth"]}
     return Message("truth", state.bearing_id, state.seq, state.t0, state.dt, arrays, sent=sent)
 
 
-def prediction_messages(state: Message, pred: Any, model: str, sent: float | None = None) -> tuple[Message, Message]:
-    """roller_loads and ring_forces answering ``state`` from an estimator prediction."""
+def prediction_messages(state: Message, pred: Any, model: str, sent: float | None = None,
+                        estimate: Any = None) -> tuple[Message, Message]:
+    """roller_loads and ring_forces answering ``state`` from an estimator prediction; ``estimate`` (with
+    ``ir_pos``, ``or_pos``) the ring centres the model was fed (None: the state's measured ones)."""
+    est = state if estimate is None else estimate
     loads = Message("roller_loads", state.bearing_id, state.seq, state.t0, state.dt,
                     {"roller_loads": pred.roller_loads, "contact_forces": pred.contact_forces}, model=model, sent=sent)
     rings = Message("ring_forces", state.bearing_id, state.seq, state.t0, state.dt,
-                    {"ir_force": pred.ir_force, "or_force": pred.or_force}, model=model, sent=sent)
+                    {"ir_force": pred.ir_force, "or_force": pred.or_force, "ir_pos": est["ir_pos"] if estimate is None
+                     else est.ir_pos, "or_pos": est["or_pos"] if estimate is None else est.or_pos},
+                    model=model, sent=sent)
     return loads, rings
 
 
