@@ -15,7 +15,7 @@ from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.service import defaults, wire
 from twin.service.node import NodeRuntime, Ticker
-from twin.service.stream import RESTART_SILENCE_S, SEQ_WINDOW, Rejects, SeqTracker
+from twin.service.stream import SEQ_WINDOW, Rejects, SeqTracker
 
 log = logging.getLogger("twin.infer")
 
@@ -50,15 +50,15 @@ class InferNode:
 
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
-                 max_block: int = wire.NODE_MAX_BLOCK, restart_silence: float = RESTART_SILENCE_S,
-                 seq_window: int = SEQ_WINDOW, sample_period: float | None = None):
+                 max_block: int = wire.NODE_MAX_BLOCK, seq_window: int = SEQ_WINDOW,
+                 sample_period: float | None = None):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
         self.stats_period = stats_period
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
         self.sample_period = sample_period
         self.rejects = Rejects(log)
-        self.seq = SeqTracker(window=seq_window, restart_silence=restart_silence)
+        self.seq = SeqTracker(window=seq_window)
         self.blocks = 0
         self.samples = 0
         self.predict_s = 0.0  # time inside the model
@@ -76,7 +76,7 @@ class InferNode:
                     "lag_p50_s": float(np.percentile(lat, 50)), "lag_p99_s": float(np.percentile(lat, 99)),
                     "lag_last_s": float(lat[-1]), "rejected": dict(self.rejects.counts),
                     "rejected_total": self.rejects.total, "missed_blocks": self.seq.missed,
-                    "restarts": self.seq.restarts, "uptime_s": time.time() - self.started}
+                    "restarts": self.seq.restarts, "stream": self.seq.stream, "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
         return wire.info_payload("infer", self.bearing_id, self.cfg, self.est.card, self.stats())
@@ -97,18 +97,14 @@ class InferNode:
             # by the cage angle, checked here; seq and t0 against the stream's history by the tracker
             state = wire.decode(payload, kind="state", n_rollers=self.cfg.n_rollers, bearing_id=self.bearing_id,
                                 dt=self.sample_period, max_n=self.max_block)
-            restarts, suspect = self.seq.restarts, self.seq.suspect_restarts
+            if self.seq.is_new(state.stream):
+                self.new_stream(state.stream)
             gap = self.seq.accept_message(state)
-            if self.seq.suspect_restarts != suspect:
-                self.rejects.add("suspect_restart", f"seq {state.seq} continues the stream: the restart before it "
-                                                    "was forged and is taken back")
         except wire.WireError as exc:
             self.rejects.add(exc.reason, str(exc))
             return None
         if gap:
             log.warning("%d state block(s) missing before seq %d", gap, state.seq)
-        if self.seq.restarts > restarts:
-            log.warning("state stream restarted (seq back to 0)")
         t = time.perf_counter()
         try:
             pred = self.est.predict(self.cfg, state["ir_pos"], state["ir_vel"], state["or_pos"], state["or_vel"],
@@ -126,6 +122,12 @@ class InferNode:
             if state.sent is not None:
                 self._latency.append(time.time() - state.sent)
         return out
+
+    def new_stream(self, stream: str) -> None:
+        """Start serving stream id ``stream`` (the simulator's run): every per-stream state is reset here."""
+        if self.seq.stream is not None:
+            log.warning("state stream restarted: stream id %s after %s", stream, self.seq.stream)
+        self.seq.reset(stream)
 
     def warm_up(self, n: int = 64) -> None:
         """One throw-away prediction (at the stationary roller angles), so the first live block does not pay for

@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spectrum searched for defect lines: envelope (band-passed residual), raw (the residual's "
                         "own spectrum, lines folded: slow streams), auto (envelope where the sample rate allows its "
                         "band, else raw; default)")
+    node_cli.add_receiver_args(p)
     return p
 
 
@@ -44,7 +45,8 @@ def _run(args: argparse.Namespace) -> int:
                                diagnosis=DiagnosisSettings(mode=args.detector))
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        MonitorNode(session, cfg, settings, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+        MonitorNode(session, cfg, settings, bearing_id=args.bearing_id, stats_period=args.stats_period,
+                    sample_period=node_cli.sample_period(args)).run(stop)
     return 0
 
 

@@ -14,7 +14,7 @@ from twin.errors import TwinError
 from twin.service import defaults, wire
 from twin.service.monitoring import STREAMS, Monitor, MonitorSettings
 from twin.service.node import NodeRuntime, Ticker
-from twin.service.stream import RESTART_SILENCE_S, Rejects
+from twin.service.stream import Rejects
 
 log = logging.getLogger("twin.monitor")
 
@@ -31,14 +31,13 @@ class MonitorNode:
 
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: MonitorSettings | None = None,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = defaults.STATS_PERIOD,
-                 max_block: int = wire.NODE_MAX_BLOCK, restart_silence: float = RESTART_SILENCE_S,
-                 sample_period: float | None = None):
+                 max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None):
         self.session, self.cfg, self.bearing_id = session, cfg, bearing_id
         self.settings = settings or MonitorSettings()
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
         self.sample_period = sample_period
-        self.monitor = Monitor(cfg, bearing_id, self.settings, restart_silence=restart_silence)
+        self.monitor = Monitor(cfg, bearing_id, self.settings)
         self.stats_period = stats_period
         self.rejects = Rejects(log)
         self.received: dict[str, int] = {k: 0 for k in STREAMS}
@@ -78,11 +77,7 @@ class MonitorNode:
                               dt=self.sample_period, max_n=self.max_block)
             with self._lock:
                 self.received[kind] += 1
-                suspect = self.monitor.trackers[kind].suspect_restarts
                 docs = self.monitor.add(msg)
-                if self.monitor.trackers[kind].suspect_restarts != suspect:
-                    self.rejects.add("suspect_restart", f"{kind} seq {msg.seq} continues the stream: the restart "
-                                                        "before it was forged and is taken back")
         except wire.WireError as exc:
             with self._lock:
                 self.rejects.add(exc.reason, f"{kind}: {exc}")

@@ -98,6 +98,8 @@ class SimNode:
         self.shaft_speed = 0.0  # rad/s of the last published sample
         Simulator(cfg).advance(np.zeros((1, 2)))  # JIT / cache load now, not inside the paced loop
         self.seq = 0
+        #: this run's random stream id, carried by every state and truth block (a restart is a new one)
+        self.stream = wire.new_stream_id()
         self.lag = 0.0  # s of simulated time the stream is behind wall clock x speed
         self.started = time.time()
         self._lock = threading.Lock()
@@ -109,7 +111,7 @@ class SimNode:
             return {"blocks": self.seq, "samples": self.seq * self.s.block, "sim_time": self.seq * self.s.block *
                     self.cfg.sample_period, "lag_s": self.lag, "speed": self.s.speed, "block": self.s.block,
                     "sample_rate": 1.0 / self.cfg.sample_period, "profile": self.s.profile,
-                    "rpm": self.shaft_speed / RPM, "target_rpm": self.s.shaft_speed / RPM,
+                    "rpm": self.shaft_speed / RPM, "target_rpm": self.s.shaft_speed / RPM, "stream": self.stream,
                     "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
@@ -134,8 +136,9 @@ class SimNode:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)
-            log.info("publishing %s blocks of %d samples at %.6g Hz (%s, F0 = %g N, %g rpm%s, speed %g)",
-                     "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.s.profile,
+            log.info("publishing %s blocks of %d samples at %.6g Hz on stream %s (%s, F0 = %g N, %g rpm%s, speed %g)",
+                     "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.stream,
+                     self.s.profile,
                      self.s.load, self.s.shaft_speed / RPM,
                      f" after a {self.s.run_up_s:g} s run-up" if self.s.run_up_s > 0 else "", self.s.speed)
             t_start = time.monotonic()
@@ -149,7 +152,7 @@ class SimNode:
                     if wait > 0 and stop.wait(wait):
                         break
                 now = time.time()
-                state = wire.state_message(bid, self.seq, self.cfg, block, sent=now)
+                state = wire.state_message(bid, self.seq, self.cfg, block, sent=now, stream=self.stream)
                 pub_state.put(wire.encode(state))
                 pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
                 with self._lock:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
 import orjson
 import pytest
 from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
@@ -61,33 +62,29 @@ def test_wire_bounds_t0_dt_and_block_size():
         assert info.value.reason == reason
     msg = wire.decode(good, kind="state", dt=CFG.sample_period * (1 + 1e-9), max_n=N)  # inside the tolerance
     assert msg.n == N and wire.NODE_MAX_BLOCK == 2000 < wire.MAX_BLOCK_SAMPLES
-    for reason in ("bad_time", "too_many_samples", "seq_jump", "suspect_restart", "internal_error"):
+    for reason in ("bad_time", "too_many_samples", "seq_jump", "internal_error", "unauthenticated"):
         assert reason in wire.REASONS
 
 
-def test_seq_tracker_time_window_and_probation():
-    now = [0.0]
-    t = SeqTracker(window=10, clock=lambda: now[0])
-    assert t.accept(0, 0.0, 5, 0.1) == 0 and t.accept(1, 0.5, 5, 0.1) == 0
+def test_seq_tracker_time_window_and_stream_ids():
+    t = SeqTracker(window=10)
+    assert t.accept_message(msg_at(0, 0.0)) == 0 and t.accept(1, 0.5, 5, 0.1) == 0
     for seq, t0, dt, reason in [(2, 0.7, 0.1, "bad_time"), (5, 0.2, 0.1, "bad_time"), (2, 1.0, 0.2, "bad_time"),
-                                (12, 1.0, 0.1, "seq_jump")]:
+                                (12, 1.0, 0.1, "seq_jump"), (0, 0.0, 0.1, "out_of_order_seq")]:
         with pytest.raises(wire.WireError) as info:
             t.accept(seq, t0, 5, dt)
         assert info.value.reason == reason and t.last == 1
     assert t.accept(3, 1.5, 5, 0.1) == 1 and t.missed == 1  # a gap inside the window
-    with pytest.raises(wire.WireError) as info:
-        t.accept(0, 3.0, 5, 0.1)  # an early seq 0 that does not start at the stream's start
-    assert info.value.reason == "suspect_restart"
-    assert t.accept(0, 0.0, 5, 0.1) == 0 and t.restarts == 1  # on probation
-    assert t.accept(1, 0.5, 5, 0.1) == 0 and t.restarts == 1  # the new stream goes on
-    now[0] += 0.5
-    assert t.accept(4, 2.0, 5, 0.1) == 0 and t.restarts == 0 and t.suspect_restarts == 1 and t.last == 4
-    # a real restart after the old stream fell silent: kept even though it started early (not strict before)
-    r = SeqTracker(clock=lambda: now[0])
-    assert [r.accept(s, s * 0.5, 5, 0.1) for s in range(3)] == [0, 0, 0]
-    assert r.accept(0, 0.0, 5, 0.1) == 0 and r.accept(1, 0.5, 5, 0.1) == 0
-    now[0] += 1.0
-    assert r.accept(2, 1.0, 5, 0.1) == 0 and r.restarts == 1 and r.suspect_restarts == 0
+    # a bare seq 0 at the stream's own start is no restart: only a new stream id is
+    with pytest.raises(wire.WireError, match="out_of_order_seq"):
+        t.accept_message(msg_at(0, 0.0))
+    assert t.restarts == 0 and t.last == 3
+    assert t.accept_message(msg_at(0, 0.0, stream="f" * 16)) == 0 and t.restarts == 1 and t.stream == "f" * 16
+
+
+def msg_at(seq: int, t0: float, stream: str = wire.REPLAY_STREAM) -> wire.Message:
+    """A stand-in message of 5 samples at dt 0.1 s (only what SeqTracker.accept_message reads)."""
+    return wire.Message("state", "b0", seq, t0, 0.1, {"f_ext": np.zeros((5, 2))}, stream=stream)
 
 
 # -- the inference node and the recorder over Zenoh -----------------------------------------------------------------
@@ -103,8 +100,8 @@ def test_hostile_state_blocks_do_not_stop_infer_or_recorder(tmp_path, caplog):
         ("too_many_samples", joined(st[2], st[3])),
         ("seq_jump", tamper(st[2], seq=2**53)),  # made infer reject every later block
     ]
-    after3 = [("forged", st[0])]  # a forged restart: let through once, taken back by the real block 4
-    after4 = [("suspect_restart", st[0]), ("out_of_order_seq", st[1])]  # strict now; the 0/1 alternation fails
+    after3 = [("out_of_order_seq", st[0])]  # a forged restart: a bare seq 0 on the same stream id is refused
+    after4 = [("out_of_order_seq", st[0]), ("out_of_order_seq", st[1])]  # and so is the 0/1 alternation
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     with router(port), session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_pub:
@@ -123,25 +120,24 @@ def test_hostile_state_blocks_do_not_stop_infer_or_recorder(tmp_path, caplog):
                 pub_truth.put(truth)
                 for _, p in {3: after3, 4: after4}.get(seq, []):
                     pub.put(p)
-            assert wait_for(lambda: infer.stats()["blocks"] == K + 1 and rec.recorder.paired == K)
-            assert wait_for(lambda: rec.recorder.counts["state"] == K + 1)
+            assert wait_for(lambda: infer.stats()["blocks"] == K and rec.recorder.paired == K)
+            assert wait_for(lambda: rec.recorder.counts["state"] == K and infer.rejects.total == 8)
             seqs = drain_seqs(out)
             pub.undeclare()
             pub_truth.undeclare()
             inf_stats, viz_stats = infer.stats(), rec.stats()
         out.close()
-    assert seqs == [0, 1, 2, 3, 0, 4, 5, 6, 7]  # every real block answered, in order (and the forged one once)
-    assert inf_stats["rejected"] == {"bad_time": 3, "too_many_samples": 1, "seq_jump": 1, "suspect_restart": 2,
-                                     "out_of_order_seq": 1}
+    assert seqs == list(range(K))  # every real block answered, in order, and nothing else
+    assert inf_stats["rejected"] == {"bad_time": 3, "too_many_samples": 1, "seq_jump": 1, "out_of_order_seq": 3}
     assert inf_stats["missed_blocks"] == 0 and inf_stats["restarts"] == 0 and inf_stats["last_seq"] == K - 1
     assert viz_stats["rejected"] == {"bad_time": 1, "too_many_samples": 1}
     # state: the jump, the other dt and the shifted t0 (against the stream's own, by the tracker), the forged
-    # restart taken back, the strict one, the replayed 1; both predictions: the restart their answer opened
-    assert viz_stats["seq_rejected"] == {"seq_jump": 1, "bad_time": 2, "suspect_restart": 4, "out_of_order_seq": 1}
+    # restarts and the replayed 1
+    assert viz_stats["seq_rejected"] == {"seq_jump": 1, "bad_time": 2, "out_of_order_seq": 3}
     assert viz_stats["restarts"] == 0 and viz_stats["paired"] == K
     assert sum(viz_stats["missed_blocks"].values()) == 0
     assert len(caplog.records) < 40
-    assert caplog.text.count("state stream restarted") == 1  # the forged one, not its taking back
+    assert "restarted" not in caplog.text
 
 
 # -- the monitor, and handlers that raise ---------------------------------------------------------------------------
@@ -156,10 +152,11 @@ def test_monitor_rejects_hostile_blocks_and_keeps_pairing():
             assert mon.handle("truth", joined(real[2][0], real[3][0]).replace(b"twin.state", b"twin.truth")) == []
         for kind, p in zip(kinds, payloads, strict=True):
             mon.handle(kind, p)
-    assert mon.handle("state", real[0][0]) == []  # a forged restart after the last block: on probation
+    assert mon.handle("state", real[0][0]) == []  # a forged restart after the last block: refused
     st = mon.stats()
     assert st["paired"] == K and st["rejected"]["bad_time"] == 1 and st["rejected"]["seq_jump"] == 1
-    assert st["rejected_total"] == 3  # the joined block on the truth key breaks that schema
+    assert st["rejected"]["out_of_order_seq"] == 1 and st["restarts"] == 0
+    assert st["rejected_total"] == 4  # and the joined block on the truth key breaks that schema
 
 
 class RaisingEstimator(ExactEstimator):

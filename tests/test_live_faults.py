@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 
 import numpy as np
 import orjson
@@ -17,7 +16,6 @@ from twin.physics.contact import RPM
 from twin.physics.profiles import LoadProfile
 from twin.physics.simulator import Simulator
 from twin.service import wire, zenoh_io
-from twin.service.stream import RESTART_SILENCE_S
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -25,14 +23,15 @@ CFG = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
 N = 20
 
 
-def state_payloads(count: int, cfg: BearingConfig = CFG, rpm: float = 3000.0) -> list[bytes]:
-    """Valid encoded state blocks with seq 0 .. count-1, the shaft turning at ``rpm``."""
+def state_payloads(count: int, cfg: BearingConfig = CFG, rpm: float = 3000.0,
+                   stream: str = wire.REPLAY_STREAM) -> list[bytes]:
+    """Valid encoded state blocks with seq 0 .. count-1 on stream id ``stream``, the shaft turning at ``rpm``."""
     sim = Simulator(cfg, max_load=13000)
     prof = LoadProfile("step", 13000, period_samples=40)
     out = []
     for seq in range(count):
         b = sim.advance(prof.forces(sim.sample, N, cfg.sample_period), rpm * RPM)
-        out.append(wire.encode(wire.state_message("b0", seq, cfg, b)))
+        out.append(wire.encode(wire.state_message("b0", seq, cfg, b, stream=stream)))
     return out
 
 
@@ -62,9 +61,10 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
     """Every class of bad input is counted by reason in infer and viz; the valid blocks around it get through."""
     caplog.set_level(logging.WARNING)
     good = state_payloads(4)
+    rerun = state_payloads(2, stream="1" * 16)  # the simulator restarted: a new stream id
     doc = orjson.loads(good[1])
     z14 = state_payloads(2, CFG.replace(n_rollers=14))[1]
-    big = b'{"schema": "twin.state.v2", "pad": "' + b"x" * (wire.MAX_PAYLOAD_BYTES + 10) + b'"}'
+    big = b'{"schema": "twin.state.v3", "pad": "' + b"x" * (wire.MAX_PAYLOAD_BYTES + 10) + b'"}'
     nan_row = [[float("nan"), 0.0]] + doc["ir_pos"][1:]
     v1 = {k: v for k, v in doc.items() if k not in ("shaft_speed", "cage_angle")}
     v1.update(schema="twin.state.v1", roller_angles=CFG.roller_angles().tolist())  # as a v1 simulator sent it
@@ -72,8 +72,9 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
     still[:, 3] -= np.array(doc["cage_angle"])  # roller 3 does not turn with the cage
     sequence = [
         ("ok", good[0]),
-        ("malformed_json", b'{"schema": "twin.state.v2", "seq": '),
-        ("unknown_schema", tamper(good[1], schema="twin.state.v3")),
+        ("malformed_json", b'{"schema": "twin.state.v3", "seq": '),
+        ("unknown_schema", tamper(good[1], schema="twin.state.v4")),
+        ("unknown_schema", tamper(good[1], schema="twin.state.v2")),
         ("unknown_schema", orjson.dumps(v1)),
         ("bad_shape", tamper(good[1], ir_pos=[[0.0, 0.0, 0.0]] * N)),
         ("bad_shape", tamper(good[1], f_ext=doc["f_ext"][:-1])),
@@ -93,10 +94,10 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
         ("ok", good[2]),
         ("ok", good[3]),
         ("out_of_order_seq", good[2]),
-        ("ok", good[0]),  # simulator restart: seq back to 0, after RESTART_SILENCE_S of silence
-        ("ok", good[1]),
+        ("out_of_order_seq", good[0]),  # seq back to 0 on the same stream id: not a restart
+        ("ok", rerun[0]),  # simulator restart: a new stream id, seq 0 again
+        ("ok", rerun[1]),
     ]
-    restart_at = len(sequence) - 2
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     with router(port), session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_pub:
@@ -106,10 +107,7 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
         with node_thread(infer.run), node_thread(rec.run):
             assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_pub, "b0", timeout=0.5)))
             pub = zenoh_io.reliable_publisher(s_pub, wire.key("state", "b0"))
-            for i, (_, payload) in enumerate(sequence):
-                if i == restart_at:  # a restart is accepted once the old stream has been silent for a while
-                    assert wait_for(lambda: infer.stats()["blocks"] + infer.rejects.total == restart_at)
-                    time.sleep(RESTART_SILENCE_S + 0.1)
+            for _, payload in sequence:
                 pub.put(payload)
             n_ok = sum(r == "ok" for r, _ in sequence)
             assert wait_for(lambda: infer.stats()["blocks"] == n_ok and infer.rejects.total == len(sequence) - n_ok)
@@ -128,7 +126,7 @@ def test_bad_messages_counted_and_valid_ones_still_processed(tmp_path, caplog):
     # the recorder rejects the same malformed payloads and skips the repeated / reordered blocks
     wire_level = {k: v for k, v in expected.items() if not k.endswith("_seq")}
     assert viz_stats["rejected"] == wire_level
-    assert viz_stats["duplicates"] == 2 and viz_stats["restarts"] == 1
+    assert viz_stats["duplicates"] == 3 and viz_stats["restarts"] == 1
     logged = caplog.text
     for reason in expected:
         assert reason in logged
@@ -141,11 +139,11 @@ def test_infer_survives_router_and_peer_restart():
     """The infer node starts before the router, and serves again after router and publisher restart."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    good = state_payloads(3)
+    runs = (state_payloads(2, stream="a" * 16), state_payloads(3, stream="b" * 16))  # two simulator runs
     with session(ep) as s_inf:  # the node starts before any router exists
         infer = InferNode(s_inf, CFG, ExactEstimator())
         with node_thread(infer.run):
-            for attempt, payloads in enumerate((good[:2], good[:3])):
+            for attempt, payloads in enumerate(runs):
                 with router(port), session(ep) as s_pub:
                     out = zenoh_io.Inbox(s_pub, wire.key("roller_loads", "b0"))
                     assert wait_for(lambda: "infer" in zenoh_io.query_info(s_pub, "b0", timeout=0.5), timeout=20)

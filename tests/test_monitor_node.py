@@ -138,7 +138,7 @@ def test_monitor_node_counts_and_survives_bad_input():
             assert wait_for(lambda: all(p.matching_status.matching for p in pubs.values()))
             state = orjson.loads(wire.encode(good[0]))
             pubs["state"].put(b"{not json")
-            pubs["truth"].put(orjson.dumps({**state, "schema": "twin.state.v2"}))  # a state on the truth key
+            pubs["truth"].put(orjson.dumps({**state, "schema": wire.schema_id("state")}))  # a state on the truth key
             pubs["state"].put(orjson.dumps({**state, "schema": "twin.state.v1"}))
             pubs["state"].put(orjson.dumps({**state, "bearing_id": "b1"}))
             pubs["state"].put(orjson.dumps({**state, "shaft_speed": [-1.0] * BLOCK}))
@@ -222,7 +222,7 @@ def documents() -> dict[str, dict]:
 @pytest.mark.parametrize("kind", wire.MONITOR_KINDS)
 def test_documents_round_trip_and_match_their_schema_files(documents, kind):
     doc = documents[kind]
-    assert doc["schema"] == f"twin.{kind}.v2"
+    assert doc["schema"] == f"twin.{kind}.v{wire.VERSION}"
     schema_validator(kind).validate(doc)
     again = wire.decode_document(wire.encode_document(kind, {k: v for k, v in doc.items() if k != "schema"}),
                                  kind=kind, bearing_id="b0")
@@ -239,8 +239,8 @@ def test_documents_round_trip_and_match_their_schema_files(documents, kind):
     ("health", {"findings": [{"kind": "outer"}]}, "bad_field"),
     ("health", {"bearing_id": "b1"}, "wrong_bearing"),
     ("health", {"schema": "twin.health.v1"}, "unknown_schema"),
-    ("alerts", {"schema": "twin.alerts.v3"}, "unknown_schema"),
-    ("alerts", {"schema": "twin.health.v2"}, "unknown_schema"),  # a health document on the alerts key
+    ("alerts", {"schema": "twin.alerts.v4"}, "unknown_schema"),
+    ("alerts", {"schema": f"twin.health.v{wire.VERSION}"}, "unknown_schema"),  # a health document on the alerts key
     ("alerts", {"event": "boom"}, "bad_field"),
     ("alerts", {"kind": "cage"}, "bad_field"),
     ("alerts", {"active": 1}, "bad_field"),

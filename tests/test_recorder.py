@@ -333,7 +333,7 @@ def health_doc(t1: float, findings: list[dict], s0: float = 6.8, seq: int = 0) -
     """A health document as the monitor node publishes it (raw detector at 1 kHz, 3000 rpm)."""
     amp = np.full(500, 0.01)
     amp[312] = 190.0  # the BPFO line, at 1 Hz per value
-    return {"schema": "twin.health.v2", "bearing_id": "b0", "seq": seq, "t0": max(0.0, t1 - 3.0), "t1": t1,
+    return {"schema": wire.schema_id("health"), "bearing_id": "b0", "seq": seq, "t0": max(0.0, t1 - 3.0), "t1": t1,
             "model": "m", "samples": 3000, "sample_rate": 1000.0, "mean_rpm": 3000.0,
             "max_contact_pressure": 4000e6 / math.sqrt(s0), "min_s0": s0, "s0_limit": 2.0, "radial_load": 13000.0,
             "load_zone": math.pi, "frequencies": {"shaft": 50.0, "ftf": 20.8, "bpfo": 312.02, "bpfi": 437.98,
@@ -356,8 +356,8 @@ def test_health_and_alerts_are_recorded(tmp_path):
     for k, t in enumerate((1.0, 2.0, 3.0)):
         rec.add_document("health", wire.decode_document(orjson.dumps(health_doc(t, [OUTER] if k else [], seq=k)),
                                                         kind="health"))
-    alert = {"schema": "twin.alerts.v2", "bearing_id": "b0", "seq": 0, "t": 2.0, "event": "finding", "active": True,
-             "kind": "outer", "reason": "outer defect at 90.0 deg", "value": 190.0, "limit": 3.9}
+    alert = {"schema": wire.schema_id("alerts"), "bearing_id": "b0", "seq": 0, "t": 2.0, "event": "finding",
+             "active": True, "kind": "outer", "reason": "outer defect at 90.0 deg", "value": 190.0, "limit": 3.9}
     rec.add_document("alerts", wire.decode_document(orjson.dumps(alert), kind="alerts"))
     rec.close()
     path = tmp_path / "h.rrd"

@@ -37,7 +37,7 @@ def messages() -> dict[str, wire.Message]:
 
 
 def validator(name: str) -> jsonschema.Draft202012Validator:
-    """A validator of the shipped schema file ``twin.<name>.v2.json`` (itself checked against draft 2020-12)."""
+    """A validator of the shipped schema file ``twin.<name>.v3.json`` (itself checked against draft 2020-12)."""
     schema = json.loads((schemas.SCHEMA_DIR / f"twin.{name}.v{V}.json").read_text())
     jsonschema.Draft202012Validator.check_schema(schema)
     return jsonschema.Draft202012Validator(schema)
@@ -50,7 +50,7 @@ def test_schema_files_are_generated_from_the_wire_module():
 
     files = schemas.schema_files()
     wire_kinds = (*wire.KINDS, *wire.MONITOR_KINDS, "info")
-    assert V == 2 and sorted(files) == sorted([*(f"twin.{k}.v2.json" for k in wire_kinds), "twin.diagnosis.v1.json"])
+    assert V == 3 and sorted(files) == sorted([*(f"twin.{k}.v3.json" for k in wire_kinds), "twin.diagnosis.v1.json"])
     assert json.loads(files[f"{SCHEMA_ID}.json"]) == report_schema()
     for text in files.values():
         jsonschema.Draft202012Validator.check_schema(json.loads(text))
@@ -70,18 +70,18 @@ def test_schemas_command_check_and_regenerate(tmp_path):
     files = schemas.schema_files()
     for name, text in files.items():
         (tmp_path / name).write_text(text)
-    (tmp_path / "twin.state.v2.json").write_text("{}\n")
-    (tmp_path / "twin.info.v2.json").unlink()
-    (tmp_path / "twin.state.v1.json").write_text("{}\n")  # a file of the previous version
+    (tmp_path / "twin.state.v3.json").write_text("{}\n")
+    (tmp_path / "twin.info.v3.json").unlink()
+    (tmp_path / "twin.state.v2.json").write_text("{}\n")  # a file of the previous version
     stale = run("--check", "--dir", str(tmp_path))
     assert stale.returncode == 1
     listed = sorted(line.rsplit("/", 1)[-1] for line in stale.stdout.splitlines())
-    assert listed == ["twin.info.v2.json", "twin.state.v1.json", "twin.state.v2.json"]
-    assert (tmp_path / "twin.state.v2.json").read_text() == "{}\n"  # --check writes nothing
+    assert listed == ["twin.info.v3.json", "twin.state.v2.json", "twin.state.v3.json"]
+    assert (tmp_path / "twin.state.v3.json").read_text() == "{}\n"  # --check writes nothing
     wrote = run("--dir", str(tmp_path))
     assert wrote.returncode == 0 and wrote.stdout.count("wrote ") == len(files)
-    assert "twin.state.v1.json" in wrote.stderr  # not the generator's: reported, left alone
-    assert schemas.stale_files(tmp_path) == ["twin.state.v1.json"]
+    assert "twin.state.v2.json" in wrote.stderr  # not the generator's: reported, left alone
+    assert schemas.stale_files(tmp_path) == ["twin.state.v2.json"]
     assert all((tmp_path / name).read_text() == text for name, text in files.items())
 
 
@@ -91,10 +91,12 @@ def test_round_trip_and_schema(messages, kind):
     msg = messages[kind]
     data = wire.encode(msg)
     doc = orjson.loads(data)
-    assert doc["schema"] == f"twin.{kind}.v2" and doc["seq"] == 3 and doc["n"] == N and doc["dt"] == 1e-3
+    assert doc["schema"] == f"twin.{kind}.v3" and doc["stream"] == wire.REPLAY_STREAM
+    assert doc["seq"] == 3 and doc["n"] == N and doc["dt"] == 1e-3
     validator(kind).validate(doc)
     back = wire.decode(data, kind=kind, n_rollers=15, bearing_id="b0")
-    assert (back.seq, back.t0, back.dt, back.n, back.model) == (msg.seq, msg.t0, msg.dt, N, msg.model)
+    assert (back.stream, back.seq, back.t0, back.dt, back.n, back.model) == (msg.stream, msg.seq, msg.t0, msg.dt, N,
+                                                                              msg.model)
     for name, a in msg.arrays.items():
         np.testing.assert_array_equal(back[name], a)  # float64 survives JSON exactly
     assert back.n_rollers == (None if kind == "ring_forces" else 15)
@@ -142,17 +144,17 @@ def v1_state(msg: wire.Message) -> bytes:
     return json.dumps(doc).encode()
 
 
-def test_v1_messages_are_unknown_schema_and_say_the_node_speaks_v2(messages):
+def test_v1_messages_are_unknown_schema_and_say_the_node_speaks_v3(messages):
     """A v1 client's state block (and a v1 info reply) is refused as unknown_schema, naming the version spoken."""
-    with pytest.raises(wire.WireError, match=r"version 1 of the wire contract; this node speaks v2") as info:
+    with pytest.raises(wire.WireError, match=r"version 1 of the wire contract; this node speaks v3") as info:
         wire.decode(v1_state(messages["state"]), kind="state", n_rollers=15)
     assert info.value.reason == "unknown_schema"
     for kind in ("truth", "roller_loads", "ring_forces"):
-        with pytest.raises(wire.WireError, match="speaks v2") as info:
+        with pytest.raises(wire.WireError, match="speaks v3") as info:
             wire.decode(mutate(messages[kind], schema=f"twin.{kind}.v1"), kind=kind)
         assert info.value.reason == "unknown_schema"
     reply = orjson.loads(wire.info_payload("sim", "b0", CFG, None, {}))
-    with pytest.raises(wire.WireError, match="speaks v2") as info:
+    with pytest.raises(wire.WireError, match="speaks v3") as info:
         wire.decode_info(orjson.dumps({**reply, "schema": "twin.info.v1"}))
     assert info.value.reason == "unknown_schema"
 
@@ -193,13 +195,17 @@ def shifted(m: wire.Message, name: str, k: int, by: float, j: int | None = None)
 
 
 BAD = [
-    ("malformed_json", lambda m: b'{"schema": "twin.state.v2", "seq": 1', True),
+    ("malformed_json", lambda m: b'{"schema": "twin.state.v3", "seq": 1', True),
     ("malformed_json", lambda m: b'[1, 2, 3]', True),
     ("unknown_schema", lambda m: mutate(m, schema="twin.state.v1"), True),  # the previous contract
     ("unknown_schema", lambda m: v1_state(m), True),  # a whole v1 block
-    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v3"), True),
+    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v4"), True),
+    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v2"), True),  # v2: no stream id
     ("unknown_schema", lambda m: mutate(m, schema=None), True),
-    ("unknown_schema", lambda m: mutate(m, schema="twin.truth.v2"), True),  # truth schema on a state key
+    ("unknown_schema", lambda m: mutate(m, schema="twin.truth.v3"), True),  # truth schema on a state key
+    ("bad_field", lambda m: mutate(m, stream="ABCDEF0123456789"), True),  # upper case
+    ("bad_field", lambda m: mutate(m, stream=12345), True),
+    ("bad_field", lambda m: mutate(m, stream=None), True),
     ("bad_field", lambda m: mutate(m, seq=KeyError), True),
     ("bad_field", lambda m: mutate(m, extra=1), True),
     ("bad_field", lambda m: mutate(m, seq=-1), True),
@@ -294,28 +300,21 @@ def test_encode_refuses_bad_messages(messages):
 
 
 def test_seq_tracker():
-    """Gaps are counted, duplicates and reordering raise, a jump back to 0 after a silence is a restart."""
-    now = [0.0]
-    t = SeqTracker(clock=lambda: now[0])
+    """Gaps are counted, duplicates and reordering raise (also a seq back to 0), a jump beyond the window is refused
+    without moving, and only a new stream id restarts."""
+    t = SeqTracker()
+    a, b = "a" * 16, "b" * 16
+    t.reset(a)
     assert [t.accept(s) for s in (5, 6, 9)] == [0, 0, 2]
-    assert t.missed == 2
-    with pytest.raises(wire.WireError) as info:
-        t.accept(9)
-    assert info.value.reason == "duplicate_seq"
-    with pytest.raises(wire.WireError) as info:
-        t.accept(7)
-    assert info.value.reason == "out_of_order_seq"
-    assert t.accept(0) == 0 and t.restarts == 1  # an early restart, on probation
-    assert t.accept(10) == 0 and t.restarts == 0 and t.suspect_restarts == 1 and t.last == 10  # old stream goes on
-    with pytest.raises(wire.WireError) as info:
-        t.accept(0)  # strict now: the stream is still live
-    assert info.value.reason == "suspect_restart" and t.last == 10
-    with pytest.raises(wire.WireError) as info:
-        t.accept(1012)  # beyond the window: the expected seq stays
-    assert info.value.reason == "seq_jump" and t.last == 10
-    now[0] += 1.0  # RESTART_SILENCE_S without an accepted block
-    assert t.accept(0) == 0 and t.restarts == 1  # sender restart
-    assert t.accept(1) == 0 and t.last == 1
+    assert t.missed == 2 and t.restarts == 0 and not t.is_new(a) and t.is_new(b)
+    for seq, reason in [(9, "duplicate_seq"), (7, "out_of_order_seq"), (0, "out_of_order_seq"),
+                        (1010, "seq_jump")]:
+        with pytest.raises(wire.WireError) as info:
+            t.accept(seq)
+        assert info.value.reason == reason and t.last == 9
+    assert t.accept(10) == 0
+    t.reset(b)  # the sender restarted: a new stream id
+    assert t.restarts == 1 and t.stream == b and t.accept(0) == 0 and t.accept(1) == 0 and t.last == 1
 
 
 def test_keys():
@@ -335,7 +334,7 @@ def test_keys():
     assert wire.key("health", "b0") == "twin/health/b0" and wire.key("alerts", "b0") == "twin/alerts/b0"
     assert wire.liveliness_key("monitor", "b0") == "twin/alive/b0/monitor"
     assert wire.monitor_kind_of_key("twin/alerts/b0") == "alerts" and wire.monitor_kind_of_key("twin/state/b0") is None
-    assert wire.schema_id("health") == "twin.health.v2" and wire.schema_id("alerts") == "twin.alerts.v2"
+    assert wire.schema_id("health") == "twin.health.v3" and wire.schema_id("alerts") == "twin.alerts.v3"
     with pytest.raises(wire.WireError):
         wire.kind_of_key("twin/health/b0")  # not a data block
     with pytest.raises(TwinError):
@@ -349,9 +348,9 @@ def test_info_reply_matches_schema():
     validator("info").validate(doc)
     validator("info").validate(wire.decode_info(wire.info_payload("monitor", "b0", CFG, None, {})))
     assert BearingConfig.from_dict(doc["config"]) == CFG
-    assert doc["schema"] == "twin.info.v2"
+    assert doc["schema"] == "twin.info.v3"
     with pytest.raises(wire.WireError):
-        wire.decode_info(b'{"schema": "twin.state.v2"}')
+        wire.decode_info(b'{"schema": "twin.state.v3"}')
 
 
 def test_rejects_count_declared_reasons_and_log_without_flooding(caplog):

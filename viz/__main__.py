@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--spawn", action="store_true", help="also start a local Rerun viewer and stream to it")
+    node_cli.add_receiver_args(p)
     return p
 
 
@@ -40,7 +41,8 @@ def _run(args: argparse.Namespace) -> int:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
                             spawn=args.spawn)
-        RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+        RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period,
+                     sample_period=node_cli.sample_period(args)).run(stop)
     return 0
 
 

@@ -45,7 +45,7 @@ from twin.config import BearingConfig
 from twin.physics.contact import LOADED_FRACTION
 from twin.physics.paper import DEFAULT_LOAD
 from twin.service import wire
-from twin.service.stream import RESTART_SILENCE_S, Rejects, SeqTracker
+from twin.service.stream import Rejects, SeqTracker
 
 log = logging.getLogger("twin.viz")
 TIMELINE = "sim_time"
@@ -227,7 +227,7 @@ class Recorder:
     """Turns decoded messages into Rerun columns; :meth:`close` flushes the file."""
 
     def __init__(self, cfg: BearingConfig, bearing_id: str, path: Path | None, viewer: str | None = None,
-                 spawn: bool = False, q_range: float | None = None, restart_silence: float = RESTART_SILENCE_S):
+                 spawn: bool = False, q_range: float | None = None):
         if path is None and viewer is None and not spawn:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
         self.cfg, self.bearing_id = cfg, bearing_id
@@ -245,7 +245,7 @@ class Recorder:
             sinks.append(rr.GrpcSink(viewer) if viewer else rr.GrpcSink())
         self.rec.set_sinks(*sinks, default_blueprint=blueprint(cfg, self.q_range))
         self.path = path
-        self.trackers = {k: SeqTracker(restart_silence=restart_silence) for k in wire.KINDS}
+        self.trackers = {k: SeqTracker() for k in wire.KINDS}
         self.counts: Counter[str] = Counter()  # blocks logged per kind
         self.duplicates = 0  # blocks the sequence check skipped (any reason; per reason in seq_rejects)
         self.seq_rejects = Rejects(log)  # counts per reason, logs the first few, then every 1000th
@@ -255,13 +255,15 @@ class Recorder:
         self.documents: Counter[str] = Counter()  # health and alerts documents logged
         self._findings_text: str | None = None
         self.last_error_pct: float | None = None
-        self._epochs = [0.0]  # time offset of each stream restart, so a restart never overwrites history
+        #: time offset (s) of each stream id on the timeline, in order of appearance, so a restart never overwrites
+        #: history
+        self._epochs: dict[str, float] = {}
         self._t_end = 0.0
-        self._pending: dict[str, dict[tuple[int, int], wire.Message]] = {"truth": {}, "roller_loads": {},
+        self._pending: dict[str, dict[tuple[str, int], wire.Message]] = {"truth": {}, "roller_loads": {},
                                                                            "ring_forces": {}}
         # the drawing pairs a state block (angles, load) with the roller_loads of the same (epoch, seq)
-        self._draw_state: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._draw_loads: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
+        self._draw_state: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._draw_loads: dict[tuple[str, int], tuple[np.ndarray, float]] = {}
         self._fixed_angles = cfg.roller_angles()
         self._static()
 
@@ -351,24 +353,18 @@ class Recorder:
         """Log one validated message (any kind) of this bearing."""
         tracker = self.trackers[msg.kind]
         try:
-            suspect = tracker.suspect_restarts
-            gap = tracker.accept_message(msg)
+            gap = tracker.accept_message(msg)  # a new stream id resets the kind's tracker
         except wire.WireError as exc:
             self.duplicates += 1
             self.seq_rejects.add(exc.reason, f"{msg.kind} block skipped: {exc}")
             return
-        if tracker.suspect_restarts != suspect:  # a forged restart taken back: so is the epoch it opened
-            self.seq_rejects.add("suspect_restart", f"{msg.kind} seq {msg.seq} continues the stream: the restart "
-                                                    "before it was forged")
-            del self._epochs[max(t.restarts for t in self.trackers.values()) + 1:]
         if gap:
             log.warning("%d %s block(s) missing before seq %d", gap, msg.kind, msg.seq)
-        if tracker.restarts >= len(self._epochs):  # the first stream to see a restart opens the epoch
-            self._epochs.append(self._t_end)
-        epoch = min(tracker.restarts, len(self._epochs) - 1)
-        t = msg.times + self._epochs[epoch]
+        if msg.stream not in self._epochs:  # the first kind to see a stream id opens its epoch
+            self.new_stream(msg.stream)
+        t = msg.times + self._epochs[msg.stream]
         self._t_end = max(self._t_end, float(t[-1]) + msg.dt)
-        key = (epoch, msg.seq)
+        key = (msg.stream, msg.seq)
         if msg.kind == "state":
             self._state(msg, t, key)
         elif msg.kind == "truth":
@@ -388,7 +384,15 @@ class Recorder:
         if msg.kind != "state":
             self._pair(msg, key, t)
 
-    def _state(self, msg: wire.Message, t: np.ndarray, key: tuple[int, int]) -> None:
+    def new_stream(self, stream: str) -> None:
+        """Open stream id ``stream``'s epoch: its times go after everything recorded so far (a restart appends)."""
+        if self._epochs:
+            log.warning("stream restarted: stream id %s, recorded from %.3f s on the timeline", stream, self._t_end)
+        self._epochs[stream] = self._t_end
+        while len(self._epochs) > MAX_PENDING:  # bounded: forged stream ids must not grow it
+            self._epochs.pop(next(iter(self._epochs)))
+
+    def _state(self, msg: wire.Message, t: np.ndarray, key: tuple[str, int]) -> None:
         """External load, ring displacements, cage angle and shaft speed (when sent); the drawing's angles."""
         self._series("state/f_ext", t, msg["f_ext"])
         self._series("state/ir_pos_um", t, msg["ir_pos"] * 1e6)
@@ -409,12 +413,12 @@ class Recorder:
         self._draw_if_ready(key)
 
     @staticmethod
-    def _keep(d: dict, key: tuple[int, int], value: Any) -> None:
+    def _keep(d: dict, key: tuple[str, int], value: Any) -> None:
         d[key] = value
         while len(d) > MAX_PENDING:  # a partner that never comes (e.g. no inference node): drop the oldest
             d.pop(next(iter(d)))
 
-    def _draw_if_ready(self, key: tuple[int, int]) -> None:
+    def _draw_if_ready(self, key: tuple[str, int]) -> None:
         if key in self._draw_state and key in self._draw_loads:
             ang, f_ext = self._draw_state.pop(key)
             q, t = self._draw_loads.pop(key)
@@ -453,7 +457,7 @@ class Recorder:
                                                         show_labels=True, draw_order=35.0))
         self.drawings += 1
 
-    def _pair(self, msg: wire.Message, key: tuple[int, int], t: np.ndarray) -> None:
+    def _pair(self, msg: wire.Message, key: tuple[str, int], t: np.ndarray) -> None:
         pend = self._pending
         pend[msg.kind][key] = msg
         for kind, d in pend.items():
@@ -486,7 +490,7 @@ class Recorder:
     # -- condition monitoring ---------------------------------------------------------
     def add_document(self, kind: str, doc: dict[str, Any]) -> None:
         """Log one validated health or alerts document of the monitor node (see the module)."""
-        offset = self._epochs[-1]  # the stream epoch the monitor is in (it restarts with the stream)
+        offset = next(reversed(self._epochs.values()), 0.0)  # the latest stream's epoch (the monitor restarts with it)
         if kind == "health":
             self._health(doc, doc["t1"] + offset)
         elif kind == "alerts":
@@ -565,7 +569,7 @@ class Recorder:
                 "pending": {k: len(v) for k, v in self._pending.items()},
                 "missed_blocks": {k: t.missed for k, t in self.trackers.items()},
                 "duplicates": self.duplicates, "seq_rejected": dict(self.seq_rejects.counts),
-                "restarts": self.trackers["state"].restarts,
+                "restarts": self.trackers["state"].restarts, "streams": len(self._epochs),
                 "drawings": self.drawings, "documents": dict(self.documents),
                 "error_median_loaded_pct": self.last_error_pct, "path": str(self.path) if self.path else None}
 

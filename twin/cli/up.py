@@ -190,10 +190,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
-        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model))
-        viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else [])]
+        rate = ["--sample-rate", repr(float(args.sample_rate))]  # every receiver checks dt against the configured rate
+        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model, *rate))
+        viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else []), *rate]
         twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
-        twin.spawn("monitor", _node_cmd("monitor_node", args, ep))
+        twin.spawn("monitor", _node_cmd("monitor_node", args, ep, *rate))
         twin.wait_ready({"infer", "viz", "monitor"}, stop)
         twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args)))
         print(f"twin up: nodes ready; streaming {args.sample_rate:g} Hz in blocks of {args.block} at "

@@ -41,7 +41,7 @@ from twin.monitor.diagnosis import (
     min_duration,
 )
 from twin.service import defaults, wire
-from twin.service.stream import RESTART_SILENCE_S, SeqTracker
+from twin.service.stream import SeqTracker
 
 #: the streams the monitor pairs by seq
 STREAMS = ("state", "truth", "roller_loads", "ring_forces")
@@ -89,7 +89,7 @@ class MonitorSettings:
 class PairedBlock:
     """One block of samples whose four streams arrived: what the window keeps (SI units)."""
 
-    epoch: int
+    epoch: str  # the stream id
     seq: int
     t0: float
     dt: float
@@ -111,17 +111,16 @@ class Monitor:
 
     :meth:`add` takes a validated :class:`twin.service.wire.Message` of one of :data:`STREAMS` and returns the
     documents due: ``[("health", doc), ("alerts", doc), ...]`` (without ``schema``, ``bearing_id`` set). A repeated
-    or out-of-order ``seq`` raises :class:`twin.service.wire.WireError` (the node counts it); a ``seq`` back to 0
-    is a stream restart (accepted once the stream has been silent ``restart_silence`` s, see
-    :class:`twin.service.stream.SeqTracker`): the window, the life consumed and the alert states start again.
+    or out-of-order ``seq`` raises :class:`twin.service.wire.WireError` (the node counts it); a new stream id is a
+    stream restart (see :class:`twin.service.stream.SeqTracker`): the window, the life consumed and the alert states
+    start again.
     """
 
-    def __init__(self, cfg: BearingConfig, bearing_id: str, settings: MonitorSettings | None = None,
-                 restart_silence: float = RESTART_SILENCE_S):
+    def __init__(self, cfg: BearingConfig, bearing_id: str, settings: MonitorSettings | None = None):
         self.cfg, self.bearing_id = cfg, wire.check_bearing_id(bearing_id)
         self.s = settings or MonitorSettings()
-        self.trackers = {k: SeqTracker(restart_silence=restart_silence) for k in STREAMS}
-        self._pending: dict[str, dict[tuple[int, int], wire.Message]] = {k: {} for k in STREAMS}
+        self.trackers = {k: SeqTracker() for k in STREAMS}
+        self._pending: dict[str, dict[tuple[str, int], wire.Message]] = {k: {} for k in STREAMS}
         self.paired = 0
         self.unpaired = 0
         self.window_resets = 0  # gaps in the paired stream that started the window afresh
@@ -129,7 +128,7 @@ class Monitor:
         self.alert_seq = 0
         self.last_health: dict[str, Any] | None = None
         self._window: deque[PairedBlock] = deque()
-        self._epoch = 0
+        self._epoch: str | None = None  # the stream id of the paired blocks in the window
         self._reset_stream()
 
     # -- pairing ---------------------------------------------------------------------
@@ -147,8 +146,8 @@ class Monitor:
         if msg.kind not in STREAMS:
             raise TwinError(f"the monitor pairs {', '.join(STREAMS)}, not {msg.kind!r}")
         tracker = self.trackers[msg.kind]
-        tracker.accept_message(msg)  # WireError for duplicates, reordering, jumps, suspect restarts, bad t0
-        key = (tracker.restarts, msg.seq)
+        tracker.accept_message(msg)  # WireError for duplicates, reordering, jumps, bad t0; a new stream id resets it
+        key = (msg.stream, msg.seq)
         pend = self._pending
         pend[msg.kind][key] = msg
         for d in pend.values():
@@ -168,9 +167,10 @@ class Monitor:
     def _take(self, b: PairedBlock) -> list[tuple[str, dict[str, Any]]]:
         out: list[tuple[str, dict[str, Any]]] = []
         if b.epoch != self._epoch:  # the stream restarted: a new run
+            if self._epoch is not None:
+                out += self._clear_alerts(b.t0, "the stream restarted (a new stream id): a new run")
+                self._reset_stream()
             self._epoch = b.epoch
-            out += self._clear_alerts(b.t0, "the stream restarted (seq back to 0): a new run")
-            self._reset_stream()
         last = self._window[-1] if self._window else None
         if last is not None and (abs(b.t0 - (last.t0 + last.n * last.dt)) > 0.5 * b.dt or
                                  abs(b.dt - last.dt) > 1e-9 * b.dt):

@@ -81,6 +81,18 @@ def add_simulator_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
     return acts
 
 
+def add_receiver_args(p: argparse.ArgumentParser) -> None:
+    """--sample-rate of a receiving node (infer, viz, monitor): the stream's configured rate, checked on every block."""
+    p.add_argument("--sample-rate", type=positive_float, default=None, metavar="HZ",
+                   help="the stream's sample rate: a block whose dt is not 1/HZ is rejected as bad_time (default: "
+                        "each stream id's first block sets it; twin up passes its own)")
+
+
+def sample_period(args: argparse.Namespace) -> float | None:
+    """The configured sample period (s) of :func:`add_receiver_args`' --sample-rate, or None."""
+    return None if args.sample_rate is None else 1.0 / args.sample_rate
+
+
 def bearing_config(args: argparse.Namespace) -> BearingConfig:
     """The node's BearingConfig from --config, --rollers and --clearance."""
     return bearing_from_args(args)

@@ -57,7 +57,9 @@ def json_schema(kind: str) -> dict[str, Any]:
     props: dict[str, Any] = {
         "schema": {"const": wire.schema_id(kind)},
         "bearing_id": {"type": "string", "pattern": wire.ID_PATTERN},
-        "seq": {"type": "integer", "minimum": 0, "description": "block counter; 0 at (re)start of the stream"},
+        "stream": {"type": "string", "pattern": wire.STREAM_PATTERN,
+                   "description": "the run's random stream id; a new one is a sender restart"},
+        "seq": {"type": "integer", "minimum": 0, "description": "block counter; 0 at the start of the stream id"},
         "t0": {"type": "number", "description": "time of the first sample, s"},
         "dt": {"type": "number", "exclusiveMinimum": 0, "description": "sample period, s"},
         "n": {"type": "integer", "minimum": 1, "maximum": wire.MAX_BLOCK_SAMPLES,

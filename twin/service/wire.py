@@ -6,30 +6,37 @@ consecutive samples of one bearing, as JSON (encoding ``application/json``), SI 
 ==================  ===============================  ==============================================
 key expression      schema                           arrays
 ==================  ===============================  ==============================================
-twin/state/<id>     twin.state.v2                    ir_pos, ir_vel, or_pos, or_vel, f_ext (n x 2),
+twin/state/<id>     twin.state.v3                    ir_pos, ir_vel, or_pos, or_vel, f_ext (n x 2),
                                                      shaft_speed, cage_angle (n), roller_angles (n x Z)
-twin/truth/<id>     twin.truth.v2                    roller_loads (n x Z), ir_force, or_force (n x 2)
-twin/roller_loads/  twin.roller_loads.v2             roller_loads (n x Z), contact_forces (n x Z x 2),
+twin/truth/<id>     twin.truth.v3                    roller_loads (n x Z), ir_force, or_force (n x 2)
+twin/roller_loads/  twin.roller_loads.v3             roller_loads (n x Z), contact_forces (n x Z x 2),
 <id>                                                 model
-twin/ring_forces/   twin.ring_forces.v2              ir_force, or_force (n x 2), model
+twin/ring_forces/   twin.ring_forces.v3              ir_force, or_force (n x 2), model
 <id>
-twin/info/<id>      twin.info.v2 (queryable reply)   node, config, model card, stats
-twin/health/<id>    twin.health.v2                   condition of the last window (monitor node): stress,
+twin/info/<id>      twin.info.v3 (queryable reply)   node, config, model card, stats
+twin/health/<id>    twin.health.v3                   condition of the last window (monitor node): stress,
                                                      s0, load, life, characteristic frequencies, findings,
                                                      the analysed spectrum (:data:`HEALTH_SCHEMA`)
-twin/alerts/<id>    twin.alerts.v2                   one event when s0 falls below its limit or a finding
+twin/alerts/<id>    twin.alerts.v3                   one event when s0 falls below its limit or a finding
                                                      appears, and when either clears (:data:`ALERT_SCHEMA`)
 ==================  ===============================  ==============================================
+
+Version 3 (reliability and security) gave every data message a ``stream`` id: 16 lower-case hex digits drawn at
+random by each simulator run (:func:`new_stream_id`), repeated by its truth and the predictions answering it. A new
+stream id is a sender restart; on one stream id ``seq`` only goes up (a ``seq`` back to 0 is ``out_of_order_seq``).
+Messages may carry an HMAC as their Zenoh attachment (:mod:`twin.service.auth`): not part of the payload, so the
+schemas are unchanged by it.
 
 Version 2 (the rotating bearing) gave every state block its per-sample shaft speed (rad/s), cage
 angle and roller angles (rad, accumulated from 0 at the start of the stream, not wrapped); a
 roller angle must equal the configuration's angle plus the cage angle. Messages of another version
 are rejected as ``unknown_schema``.
 
-Every data message also has ``schema``, ``bearing_id``, ``seq`` (block counter, 0 at stream start),
-``t0`` (time of the first sample, s), ``dt`` (sample period, s), ``n`` and optionally ``sent``
-(wall-clock publish time, s since the UNIX epoch, for latency measurements). Truth and predictions
-repeat the ``seq``, ``t0`` and ``n`` of the state block they belong to, so clients pair by ``seq``.
+Every data message also has ``schema``, ``bearing_id``, ``stream`` (the run's random id), ``seq``
+(block counter, 0 at stream start), ``t0`` (time of the first sample, s), ``dt`` (sample period,
+s), ``n`` and optionally ``sent`` (wall-clock publish time, s since the UNIX epoch, for latency
+measurements). Truth and predictions repeat the ``stream``, ``seq``, ``t0`` and ``n`` of the state
+block they belong to, so clients pair by ``(stream, seq)``.
 
 Health and alerts are documents, not sample blocks: they are defined here as JSON Schemas (the subset
 :func:`check_document` enforces: types, enums, bounds, lengths, required and no extra fields) and
@@ -46,6 +53,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import secrets
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,7 +67,7 @@ from twin.errors import TwinError
 KINDS = ("state", "truth", "roller_loads", "ring_forces")
 PREDICTION_KINDS = ("roller_loads", "ring_forces")
 #: version of the whole contract: every schema id ends in ``.v<VERSION>``
-VERSION = 2
+VERSION = 3
 ENCODING = "application/json"
 #: largest accepted payload; bigger messages are rejected before parsing (memory safety)
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
@@ -84,7 +92,12 @@ MONITOR_KINDS = ("health", "alerts")
 ID_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
 _ID_RE = re.compile(ID_PATTERN)
 #: fields every data message carries besides its arrays (and the optional ``sent`` and ``model``)
-HEADER = ("schema", "bearing_id", "seq", "t0", "dt", "n")
+HEADER = ("schema", "bearing_id", "stream", "seq", "t0", "dt", "n")
+#: a stream id: 16 lower-case hex digits (64 random bits), drawn by each simulator run
+STREAM_PATTERN = r"^[0-9a-f]{16}$"
+_STREAM_RE = re.compile(STREAM_PATTERN)
+#: the stream id of fixed replays and tests (a simulator draws its own with :func:`new_stream_id`)
+REPLAY_STREAM = "0" * 16
 
 #: shape codes: "n" = (n,), "n2" = (n, 2), "nz" = (n, Z), "nz2" = (n, Z, 2)
 SHAPE_DOC = {"n": "n", "n2": "n x 2", "nz": "n x Z", "nz2": "n x Z x 2"}
@@ -129,11 +142,12 @@ NONNEGATIVE: dict[str, tuple[str, ...]] = {"state": ("shaft_speed",)}
 #: valid block (the keys of the ``rejected`` counts in info stats; twin.service.stream.Rejects takes no other)
 #: (bad_angles: roller angles that are not the configuration's angles turned by the cage angle; bad_time: |t0| >
 #: MAX_T0, dt not the receiver's sample period, or t0 not following the stream's previous block; too_many_samples:
-#: n above the receiving node's block limit; seq_jump: seq more than the tracker's window ahead; suspect_restart: seq
-#: back to 0 while the stream is still live; internal_error: an unexpected exception in a node's handler, survived)
+#: n above the receiving node's block limit; seq_jump: seq more than the tracker's window ahead;
+#: internal_error: an unexpected exception in a node's handler, survived; unauthenticated: a receiver holding the
+#: run's key got a message without its valid HMAC attachment, see twin.service.auth)
 REASONS = ("oversized", "malformed_json", "non_finite", "unknown_schema", "bad_field", "bad_shape",
            "wrong_rollers", "bad_angles", "wrong_bearing", "duplicate_seq", "out_of_order_seq", "model_error",
-           "bad_time", "too_many_samples", "seq_jump", "suspect_restart", "internal_error")
+           "bad_time", "too_many_samples", "seq_jump", "internal_error", "unauthenticated")
 
 
 class WireError(TwinError):
@@ -233,6 +247,8 @@ class Message:
     arrays: dict[str, np.ndarray]
     model: str | None = None
     sent: float | None = None
+    #: the run's stream id (:data:`STREAM_PATTERN`); truth and predictions repeat their state block's
+    stream: str = REPLAY_STREAM
 
     @property
     def n(self) -> int:
@@ -257,27 +273,36 @@ class Message:
         return self.t0 + self.dt * np.arange(self.n)
 
 
-def state_message(bearing_id: str, seq: int, cfg: BearingConfig, block: Any, sent: float | None = None) -> Message:
+def new_stream_id() -> str:
+    """A random stream id (64 bits from the OS's CSPRNG, as 16 hex digits): one per simulator run."""
+    return secrets.token_hex(8)
+
+
+def state_message(bearing_id: str, seq: int, cfg: BearingConfig, block: Any, sent: float | None = None,
+                  stream: str = REPLAY_STREAM) -> Message:
     """The state block of a :class:`twin.physics.simulator.SampleBlock`: its ring states, force, and per-sample
-    shaft speed, cage angle and roller angles (the block's own, computed by the simulator for ``cfg``)."""
+    shaft speed, cage angle and roller angles (the block's own, computed by the simulator for ``cfg``), on stream
+    id ``stream``."""
     arrays = {k: getattr(block, k) for k in ARRAYS["state"]}
     if arrays["roller_angles"].shape[1:] != (cfg.n_rollers,):
         raise TwinError(f"block has {arrays['roller_angles'].shape[1:]} roller angles, the bearing Z = {cfg.n_rollers}")
-    return Message("state", bearing_id, seq, float(block.t[0]), cfg.sample_period, arrays, sent=sent)
+    return Message("state", bearing_id, seq, float(block.t[0]), cfg.sample_period, arrays, sent=sent, stream=stream)
 
 
 def truth_message(state: Message, block: Any, sent: float | None = None) -> Message:
-    """The ground truth belonging to ``state`` (same seq, t0, n)."""
+    """The ground truth belonging to ``state`` (same stream, seq, t0, n)."""
     arrays = {"roller_loads": block.roller_loads, "ir_force": block.ir_force, "or_force": block.or_force}
-    return Message("truth", state.bearing_id, state.seq, state.t0, state.dt, arrays, sent=sent)
+    return Message("truth", state.bearing_id, state.seq, state.t0, state.dt, arrays, sent=sent, stream=state.stream)
 
 
 def prediction_messages(state: Message, pred: Any, model: str, sent: float | None = None) -> tuple[Message, Message]:
-    """roller_loads and ring_forces answering ``state`` from an estimator prediction."""
+    """roller_loads and ring_forces answering ``state`` (its stream and seq) from an estimator prediction."""
     loads = Message("roller_loads", state.bearing_id, state.seq, state.t0, state.dt,
-                    {"roller_loads": pred.roller_loads, "contact_forces": pred.contact_forces}, model=model, sent=sent)
+                    {"roller_loads": pred.roller_loads, "contact_forces": pred.contact_forces}, model=model, sent=sent,
+                    stream=state.stream)
     rings = Message("ring_forces", state.bearing_id, state.seq, state.t0, state.dt,
-                    {"ir_force": pred.ir_force, "or_force": pred.or_force}, model=model, sent=sent)
+                    {"ir_force": pred.ir_force, "or_force": pred.or_force}, model=model, sent=sent,
+                    stream=state.stream)
     return loads, rings
 
 
@@ -385,6 +410,8 @@ def validate(msg: Message, n_rollers: int | None = None, bearing_id: str | None 
         raise WireError("bad_field", f"bad bearing_id {msg.bearing_id!r}")
     if bearing_id is not None and msg.bearing_id != bearing_id:
         raise WireError("wrong_bearing", f"message for bearing {msg.bearing_id!r}, expected {bearing_id!r}")
+    if not isinstance(msg.stream, str) or not _STREAM_RE.match(msg.stream):
+        raise WireError("bad_field", f"stream must be 16 lower-case hex digits, got {msg.stream!r}")
     msg.seq = _check_int("seq", msg.seq, 0, 2**53)
     msg.t0 = _check_float("t0", msg.t0)
     msg.dt = _check_float("dt", msg.dt, positive=True)
@@ -419,7 +446,8 @@ def validate(msg: Message, n_rollers: int | None = None, bearing_id: str | None 
 def encode(msg: Message) -> bytes:
     """Validate and serialise to JSON bytes; raise WireError rather than send a bad message."""
     validate(msg)
-    doc: dict[str, Any] = {"schema": schema_id(msg.kind), "bearing_id": msg.bearing_id, "seq": int(msg.seq),
+    doc: dict[str, Any] = {"schema": schema_id(msg.kind), "bearing_id": msg.bearing_id, "stream": msg.stream,
+                           "seq": int(msg.seq),
                            "t0": float(msg.t0), "dt": float(msg.dt), "n": int(msg.n)}
     if msg.sent is not None:
         doc["sent"] = float(msg.sent)
@@ -472,7 +500,8 @@ def decode(payload: bytes | bytearray | memoryview | str, *, kind: str | None = 
         raise WireError("bad_field", f"{schema}: missing {missing}, unexpected {extra}")
     n = _check_int("n", doc["n"], 1, MAX_BLOCK_SAMPLES)
     msg = Message(got_kind, doc["bearing_id"], doc["seq"], doc["t0"], doc["dt"],
-                  {k: doc[k] for k in ARRAYS[got_kind]}, model=doc.get("model"), sent=doc.get("sent"))
+                  {k: doc[k] for k in ARRAYS[got_kind]}, model=doc.get("model"), sent=doc.get("sent"),
+                  stream=doc["stream"])
     return validate(msg, n_rollers=n_rollers, bearing_id=bearing_id, n=n, dt=dt, max_n=max_n)
 
 
