@@ -1,4 +1,5 @@
 # The live bearing twin: a Zenoh router (official image) and one service per node.
+#   python -m twin.service.auth --env-file secrets/twin.env   # once: the stream key the nodes sign with
 #   docker compose up --build        # recordings appear in ./recordings/
 # Outside clients connect to tcp/127.0.0.1:7447 and subscribe to twin/roller_loads/**, twin/health/**, twin/alerts/**.
 name: bearing-twin
@@ -10,6 +11,9 @@ x-node: &node
   init: true
   stop_signal: SIGTERM
   stop_grace_period: 30s
+  # the run's stream key (TWIN_KEY=<hex>, a 0600 file made by `python -m twin.service.auth --env-file ...`): every
+  # node signs what it publishes and rejects what is not signed with it (unauthenticated)
+  env_file: ./secrets/twin.env
 
 services:
   zenoh:

@@ -29,10 +29,11 @@ def _run(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, args.threads))
     cfg = node_cli.bearing_config(args)
     est = load_estimator(args.model)
+    keys = node_cli.node_auth(args, "twin-infer")
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period,
-                  sample_period=node_cli.sample_period(args)).run(stop)
+                  sample_period=node_cli.sample_period(args), auth=keys).run(stop)
     return 0
 
 

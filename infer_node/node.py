@@ -14,6 +14,7 @@ import zenoh
 from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.service import defaults, wire
+from twin.service.auth import Authenticator, attachment_of
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import SEQ_WINDOW, Rejects, SeqTracker
 
@@ -51,8 +52,11 @@ class InferNode:
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
                  max_block: int = wire.NODE_MAX_BLOCK, seq_window: int = SEQ_WINDOW,
-                 sample_period: float | None = None):
+                 sample_period: float | None = None, auth: Authenticator | None = None):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
+        #: the run's key: state blocks must carry its HMAC, predictions are signed with it (no-op without one)
+        self.auth = auth or Authenticator()
+        self._state_key = wire.key("state", bearing_id)
         self.stats_period = stats_period
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
@@ -76,23 +80,26 @@ class InferNode:
                     "lag_p50_s": float(np.percentile(lat, 50)), "lag_p99_s": float(np.percentile(lat, 99)),
                     "lag_last_s": float(lat[-1]), "rejected": dict(self.rejects.counts),
                     "rejected_total": self.rejects.total, "missed_blocks": self.seq.missed,
-                    "restarts": self.seq.restarts, "stream": self.seq.stream, "uptime_s": time.time() - self.started}
+                    "restarts": self.seq.restarts, "stream": self.seq.stream,
+                    "authenticated": self.auth.enabled, "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
         return wire.info_payload("infer", self.bearing_id, self.cfg, self.est.card, self.stats())
 
     # -- processing -----------------------------------------------------------------
-    def handle(self, payload: bytes) -> tuple[bytes, bytes] | None:
-        """Encoded (roller_loads, ring_forces) answering one state payload, or None if rejected (any unexpected
-        exception is counted as ``internal_error`` and survived)."""
+    def handle(self, payload: bytes, attachment: bytes | None = None) -> tuple[bytes, bytes] | None:
+        """Encoded (roller_loads, ring_forces) answering one state payload (``attachment``: its HMAC, checked when
+        the node holds a key), or None if rejected (any unexpected exception is counted as ``internal_error`` and
+        survived)."""
         try:
-            return self._handle(payload)
+            return self._handle(payload, attachment)
         except Exception as exc:  # noqa: BLE001  # no message may stop the node
             self.rejects.internal(exc, "the state handler")
             return None
 
-    def _handle(self, payload: bytes) -> tuple[bytes, bytes] | None:
+    def _handle(self, payload: bytes, attachment: bytes | None) -> tuple[bytes, bytes] | None:
         try:
+            self.auth.check(self._state_key, payload, attachment)  # before parsing: forged blocks cost no decoding
             # the roller count, the sample period, the block limit and roller angles = the configuration's turned
             # by the cage angle, checked here; seq and t0 against the stream's history by the tracker
             state = wire.decode(payload, kind="state", n_rollers=self.cfg.n_rollers, bearing_id=self.bearing_id,
@@ -145,7 +152,7 @@ class InferNode:
         bid = self.bearing_id
         self.warm_up()
         with NodeRuntime(self.session, "infer", bid, self._info, subscribes=(wire.key("state", bid),),
-                         publishes=("roller_loads", "ring_forces")) as rt:
+                         publishes=("roller_loads", "ring_forces"), auth=self.auth) as rt:
             inbox = rt.inbox(wire.key("state", bid))
             pub_loads, pub_rings = rt.publisher("roller_loads"), rt.publisher("ring_forces")
             log.info("serving model %s for Z = %d on %s", self.est.model_id, self.cfg.n_rollers,
@@ -154,7 +161,7 @@ class InferNode:
             while not stop.is_set():
                 sample = inbox.get(timeout=0.1)
                 if sample is not None:
-                    out = self.handle(sample.payload.to_bytes())
+                    out = self.handle(sample.payload.to_bytes(), attachment_of(sample))
                     if out is not None:
                         pub_loads.put(out[0])
                         pub_rings.put(out[1])

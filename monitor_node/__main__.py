@@ -41,12 +41,13 @@ def _run(args: argparse.Namespace) -> int:
     from twin.service.monitoring import MonitorSettings
 
     cfg = node_cli.bearing_config(args)
+    keys = node_cli.node_auth(args, "twin-monitor")
     settings = MonitorSettings(window_s=args.window, period_s=args.period, s0_limit=args.s0_limit,
                                diagnosis=DiagnosisSettings(mode=args.detector))
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         MonitorNode(session, cfg, settings, bearing_id=args.bearing_id, stats_period=args.stats_period,
-                    sample_period=node_cli.sample_period(args)).run(stop)
+                    sample_period=node_cli.sample_period(args), auth=keys).run(stop)
     return 0
 
 

@@ -12,6 +12,7 @@ import zenoh
 from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.service import defaults, wire
+from twin.service.auth import Authenticator, attachment_of
 from twin.service.monitoring import STREAMS, Monitor, MonitorSettings
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import Rejects
@@ -31,8 +32,10 @@ class MonitorNode:
 
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: MonitorSettings | None = None,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = defaults.STATS_PERIOD,
-                 max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None):
+                 max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None,
+                 auth: Authenticator | None = None):
         self.session, self.cfg, self.bearing_id = session, cfg, bearing_id
+        self.auth = auth or Authenticator()  # every block must carry the run's HMAC; documents are signed
         self.settings = settings or MonitorSettings()
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
@@ -55,24 +58,27 @@ class MonitorNode:
                     "rejected": dict(self.rejects.counts), "rejected_total": self.rejects.total,
                     "evaluation_errors": self.evaluation_errors, "busy_s": self.evaluate_s,
                     "window_setting_s": self.settings.window_s, "period_s": self.settings.period_s,
-                    "s0_limit": self.settings.s0_limit, "uptime_s": time.time() - self.started}
+                    "s0_limit": self.settings.s0_limit, "authenticated": self.auth.enabled,
+                    "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
         return wire.info_payload("monitor", self.bearing_id, self.cfg, None, self.stats())
 
-    def handle(self, kind: str, payload: bytes) -> list[tuple[str, bytes]]:
-        """The encoded (kind, payload) documents due after one received block of ``kind``; [] when it is rejected
-        (counted) or completes nothing (any unexpected exception is counted as ``internal_error`` and survived)."""
+    def handle(self, kind: str, payload: bytes, attachment: bytes | None = None) -> list[tuple[str, bytes]]:
+        """The encoded (kind, payload) documents due after one received block of ``kind`` (``attachment``: its HMAC,
+        checked when the node holds a key); [] when it is rejected (counted) or completes nothing (any unexpected
+        exception is counted as ``internal_error`` and survived)."""
         try:
-            return self._handle(kind, payload)
+            return self._handle(kind, payload, attachment)
         except Exception as exc:  # noqa: BLE001  # no message may stop the node
             with self._lock:
                 self.rejects.internal(exc, f"the {kind} handler")
             return []
 
-    def _handle(self, kind: str, payload: bytes) -> list[tuple[str, bytes]]:
+    def _handle(self, kind: str, payload: bytes, attachment: bytes | None) -> list[tuple[str, bytes]]:
         t = time.perf_counter()
         try:
+            self.auth.check(wire.key(kind, self.bearing_id), payload, attachment)
             msg = wire.decode(payload, kind=kind, n_rollers=self.cfg.n_rollers, bearing_id=self.bearing_id,
                               dt=self.sample_period, max_n=self.max_block)
             with self._lock:
@@ -104,7 +110,7 @@ class MonitorNode:
         bid = self.bearing_id
         keys = {kind: wire.key(kind, bid) for kind in STREAMS}
         with NodeRuntime(self.session, "monitor", bid, self._info, subscribes=tuple(keys.values()),
-                         publishes=wire.MONITOR_KINDS) as rt:
+                         publishes=wire.MONITOR_KINDS, auth=self.auth) as rt:
             inboxes = {kind: rt.inbox(k) for kind, k in keys.items()}
             pubs = {kind: rt.publisher(kind) for kind in wire.MONITOR_KINDS}
             s = self.settings
@@ -119,7 +125,7 @@ class MonitorNode:
                     if sample is None:
                         continue
                     got = True
-                    for doc_kind, data in self.handle(kind, sample.payload.to_bytes()):
+                    for doc_kind, data in self.handle(kind, sample.payload.to_bytes(), attachment_of(sample)):
                         pubs[doc_kind].put(data)
                         with self._lock:
                             self.published[doc_kind] += 1

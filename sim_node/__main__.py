@@ -27,9 +27,10 @@ def _run(args: argparse.Namespace) -> int:
                            frequency=args.frequency, shaft_speed=args.speed_rpm * RPM, run_up_s=args.run_up,
                            speed=args.speed, block=args.block, duration=args.duration,
                            stats_period=args.stats_period, wait_subscribers=args.wait_subscribers)
+    keys = node_cli.node_auth(args, "twin-sim")
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        SimNode(session, cfg, settings).run(stop)
+        SimNode(session, cfg, settings, auth=keys).run(stop)
     return 0
 
 

@@ -19,6 +19,7 @@ from twin.physics.paper import DEFAULT_LOAD
 from twin.physics.profiles import PROFILES, LoadProfile, shaft_speeds
 from twin.physics.simulator import Simulator, check_dent_resolution
 from twin.service import defaults, wire
+from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, Ticker
 
 log = logging.getLogger("twin.sim")
@@ -90,8 +91,10 @@ class SimNode:
     refused here (StabilityError), before anything is published.
     """
 
-    def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: SimSettings):
+    def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: SimSettings,
+                 auth: Authenticator | None = None):
         self.session, self.cfg, self.s = session, cfg, settings
+        self.auth = auth or Authenticator()  # signs every state and truth block (no-op without a key)
         self.profile = settings.load_profile(cfg)
         check_dent_resolution(cfg, settings.shaft_speed)
         self.sim = Simulator(cfg, max_load=self.profile.max_load())
@@ -112,6 +115,7 @@ class SimNode:
                     self.cfg.sample_period, "lag_s": self.lag, "speed": self.s.speed, "block": self.s.block,
                     "sample_rate": 1.0 / self.cfg.sample_period, "profile": self.s.profile,
                     "rpm": self.shaft_speed / RPM, "target_rpm": self.s.shaft_speed / RPM, "stream": self.stream,
+                    "authenticated": self.auth.enabled,
                     "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
@@ -132,7 +136,7 @@ class SimNode:
     def run(self, stop: threading.Event) -> int:
         """Publish until ``stop`` is set or ``duration`` is reached; returns the blocks published."""
         bid, n = self.s.bearing_id, self.s.block
-        with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth")) as rt:
+        with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth"), auth=self.auth) as rt:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)

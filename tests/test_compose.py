@@ -46,6 +46,7 @@ def test_node_services(name):
     assert test[0] == "CMD"
     parse(test[1:])
     assert test[test.index("--node") + 1] == name
+    assert svc["env_file"] == "./secrets/twin.env"  # the stream key (TWIN_KEY), made by python -m twin.service.auth
 
 
 def test_sim_turns_like_the_demo():

@@ -36,13 +36,14 @@ def _run(args: argparse.Namespace) -> int:
     cfg = node_cli.bearing_config(args)
     if not args.no_record and args.record.suffix != ".rrd":
         build_parser().error(f"--record must end in .rrd, got {args.record}")
+    keys = node_cli.node_auth(args, "twin-viz")
     path = Path(str(args.record).replace("{start}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())))
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
                             spawn=args.spawn)
         RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period,
-                     sample_period=node_cli.sample_period(args)).run(stop)
+                     sample_period=node_cli.sample_period(args), auth=keys).run(stop)
     return 0
 
 

@@ -11,6 +11,7 @@ import zenoh
 
 from twin.config import BearingConfig
 from twin.service import defaults, wire
+from twin.service.auth import Authenticator, attachment_of
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import Rejects
 from viz.recorder import Recorder
@@ -23,8 +24,10 @@ class RecorderNode:
 
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, recorder: Recorder,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
-                 max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None):
+                 max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None,
+                 auth: Authenticator | None = None):
         self.session, self.cfg, self.recorder, self.bearing_id = session, cfg, recorder, bearing_id
+        self.auth = auth or Authenticator()  # every message must carry the run's HMAC (no-op without a key)
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
         self.sample_period = sample_period
@@ -37,25 +40,27 @@ class RecorderNode:
         """Live counters: the recorder's (blocks, pairing, misses, error %), rejects per reason, uptime (s)."""
         with self._lock:
             return {**self.recorder.stats(), "rejected": dict(self.rejects.counts),
-                    "rejected_total": self.rejects.total, "uptime_s": time.time() - self.started}
+                    "rejected_total": self.rejects.total, "authenticated": self.auth.enabled,
+                    "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
         return wire.info_payload("viz", self.bearing_id, self.cfg, None, self.stats())
 
-    def handle(self, key_expr: str, payload: bytes) -> bool:
-        """Record one received sample (a data block, or the monitor's health or alerts document); False (counted
-        and logged) when it breaks the contract (any unexpected exception is counted as ``internal_error`` and
-        survived)."""
+    def handle(self, key_expr: str, payload: bytes, attachment: bytes | None = None) -> bool:
+        """Record one received sample (a data block, or the monitor's health or alerts document; ``attachment``: its
+        HMAC, checked when the node holds a key); False (counted and logged) when it breaks the contract (any
+        unexpected exception is counted as ``internal_error`` and survived)."""
         try:
-            return self._handle(key_expr, payload)
+            return self._handle(key_expr, payload, attachment)
         except Exception as exc:  # noqa: BLE001  # no message may stop the recorder
             with self._lock:
                 self.rejects.internal(exc, f"the handler of {key_expr}")
             return False
 
-    def _handle(self, key_expr: str, payload: bytes) -> bool:
+    def _handle(self, key_expr: str, payload: bytes, attachment: bytes | None) -> bool:
         doc_kind = wire.monitor_kind_of_key(key_expr)
         try:
+            self.auth.check(key_expr, payload, attachment)
             if doc_kind is not None:
                 doc = wire.decode_document(payload, kind=doc_kind, bearing_id=self.bearing_id)
             else:
@@ -83,7 +88,7 @@ class RecorderNode:
                 while not stop.is_set():
                     sample = inbox.get(timeout=0.1)
                     if sample is not None:
-                        self.handle(str(sample.key_expr), sample.payload.to_bytes())
+                        self.handle(str(sample.key_expr), sample.payload.to_bytes(), attachment_of(sample))
                     if stats_tick.due():
                         st = self.stats()
                         log.info("blocks %s, paired %d, unpaired %d, missed %s, median error %s %%, rejected %d",

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -98,7 +100,7 @@ class Twin:
 
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        from twin.service import zenoh_io
+        from twin.service import auth, zenoh_io
 
         self.endpoint = f"tcp/{defaults.HOST}:{args.port}"
         self.procs: dict[str, subprocess.Popen] = {}
@@ -107,10 +109,15 @@ class Twin:
             self.router = zenoh_io.open_session(zenoh_io.router_options(args.port))
         except TwinError as exc:
             raise TwinError(f"cannot start the Zenoh router on {self.endpoint} (port in use?): {exc}") from exc
+        # the run's stream key: a 0600 file in a 0700 directory, named to the nodes by an environment variable
+        self._key_dir = Path(tempfile.mkdtemp(prefix="twin-key-"))
+        self.key_file = auth.write_key_file(self._key_dir / "stream.key", auth.new_key())
+        self._env = {**os.environ, "PYTHONUNBUFFERED": "1", auth.KEY_FILE_ENV: str(self.key_file)}
+        self._env.pop(auth.KEY_ENV, None)
 
     def spawn(self, name: str, cmd: list[str]) -> None:
         """Start a node process in its own session (Ctrl-C reaches only `twin up`)."""
-        self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env=self._env)
 
     def info(self) -> dict[str, dict[str, Any]]:
         """Every node's twin/info reply, by node name."""
@@ -174,6 +181,7 @@ class Twin:
         """Stop the nodes (simulator first) and the router; returns their exit statuses."""
         codes = {name: self.stop_proc(name) for name in ("sim", "infer", "monitor", "viz")}
         self.router.close()
+        shutil.rmtree(self._key_dir, ignore_errors=True)
         return codes
 
 

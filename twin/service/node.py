@@ -24,14 +24,31 @@ import zenoh
 
 from twin.errors import TwinError
 from twin.service import wire, zenoh_io
+from twin.service.auth import Authenticator
+
+
+class SignedPublisher:
+    """A Zenoh publisher whose every put carries the payload's HMAC attachment (:mod:`twin.service.auth`; none
+    without a key); everything else is the wrapped publisher's."""
+
+    def __init__(self, publisher: zenoh.Publisher, key_expr: str, auth: Authenticator):
+        self._pub, self._key_expr, self._auth = publisher, key_expr, auth
+
+    def put(self, payload: bytes) -> None:
+        """Publish ``payload`` with its attachment."""
+        self._pub.put(payload, attachment=self._auth.sign(self._key_expr, payload))
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._pub, name)
 
 
 class NodeRuntime:
     """Context manager holding a node's Zenoh declarations (streams, liveliness token, info queryable)."""
 
     def __init__(self, session: zenoh.Session, node: str, bearing_id: str, info: Callable[[], bytes], *,
-                 publishes: Iterable[str] = (), subscribes: Iterable[str] = ()):
+                 publishes: Iterable[str] = (), subscribes: Iterable[str] = (), auth: Authenticator | None = None):
         self.session, self.node, self.bearing_id = session, node, bearing_id
+        self.auth = auth or Authenticator()
         self.liveliness_key = wire.liveliness_key(node, bearing_id)  # checks node and id before any declaration
         self._info = info
         self._publishes = tuple(publishes)
@@ -40,7 +57,7 @@ class NodeRuntime:
             if kind not in (*wire.KINDS, *wire.MONITOR_KINDS):
                 raise TwinError(f"a node publishes data kinds ({', '.join(wire.KINDS)}) or monitor documents "
                                 f"({', '.join(wire.MONITOR_KINDS)}), not {kind!r}")
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[str, SignedPublisher] = {}
         self._inboxes: dict[str, zenoh_io.Inbox] = {}
         self._stack: ExitStack | None = None
 
@@ -55,9 +72,10 @@ class NodeRuntime:
                 stack.callback(inbox.close)
                 self._inboxes[key_expr] = inbox
             for kind in self._publishes:
-                pub = zenoh_io.reliable_publisher(self.session, wire.key(kind, self.bearing_id))
+                key_expr = wire.key(kind, self.bearing_id)
+                pub = zenoh_io.reliable_publisher(self.session, key_expr)
                 stack.callback(pub.undeclare)
-                self._publishers[kind] = pub
+                self._publishers[kind] = SignedPublisher(pub, key_expr, self.auth)
             token = self.session.liveliness().declare_token(self.liveliness_key)
             stack.callback(token.undeclare)
             queryable = zenoh_io.serve_info(self.session, self.bearing_id, self._info)
@@ -70,8 +88,9 @@ class NodeRuntime:
         stack, self._stack = self._stack, None
         return stack.__exit__(exc_type, exc, tb) if stack is not None else False
 
-    def publisher(self, kind: str) -> zenoh.Publisher:
-        """The reliable BLOCK publisher on ``twin/<kind>/<bearing_id>`` declared on enter (kind in ``publishes``)."""
+    def publisher(self, kind: str) -> SignedPublisher:
+        """The reliable BLOCK publisher on ``twin/<kind>/<bearing_id>`` declared on enter (kind in ``publishes``),
+        signing every put with the runtime's key."""
         try:
             return self._publishers[kind]
         except KeyError:

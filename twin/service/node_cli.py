@@ -10,13 +10,14 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from twin.argtypes import Parser, add_bearing_args, bearing_from_args, nonneg_float, positive_float, positive_int
 from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.physics.paper import DEFAULT_LOAD
 from twin.physics.profiles import PROFILES
-from twin.service import defaults, wire, zenoh_io
+from twin.service import auth, defaults, wire, zenoh_io
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
@@ -37,9 +38,23 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info")
     p.add_argument("--stats-period", type=positive_float, default=defaults.STATS_PERIOD, metavar="S",
                    help=f"seconds between statistics log lines (default {defaults.STATS_PERIOD:g})")
+    p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                   help=f"the run's stream key (hex, a 0600 file): sign what the node publishes and reject messages "
+                        f"without its HMAC as unauthenticated (default: ${auth.KEY_FILE_ENV}, else ${auth.KEY_ENV}, "
+                        f"else none: nothing is signed or checked; twin up hands its nodes one)")
     zenoh_io.add_zenoh_args(p)
     add_bearing_args(p)
     return p
+
+
+def node_auth(args: argparse.Namespace, prog: str) -> auth.Authenticator:
+    """The node's Authenticator from --key-file or the environment; without a key a warning says what that means."""
+    key = auth.load_key(args.key_file)
+    if key is None:
+        logging.getLogger(prog).warning(
+            "no stream key (--key-file, $%s or $%s): messages are neither signed nor checked, so any process "
+            "that reaches the Zenoh network can publish into twin/*", auth.KEY_FILE_ENV, auth.KEY_ENV)
+    return auth.Authenticator(key)
 
 
 def add_simulator_args(p: argparse.ArgumentParser) -> list[argparse.Action]:

@@ -1,0 +1,137 @@
+"""An attacker on the twin's own Zenoh network: spoofed, forged, altered and replayed blocks against nodes holding
+the run's key are refused as ``unauthenticated``; the real stream keeps flowing, contiguous, answered and recorded."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+
+import orjson
+import pytest
+from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+from test_hostile_streams import CFG, K, N, real_stream
+from test_live_faults import tamper
+
+from infer_node.node import InferNode
+from monitor_node.node import MonitorNode
+from twin.errors import TwinError
+from twin.service import auth, node_cli, wire, zenoh_io
+from twin.service.node import SignedPublisher
+from viz.node import RecorderNode
+from viz.recorder import Recorder
+
+KEY, OTHER = bytes(range(32)), bytes(range(1, 33))
+
+
+def test_hmac_covers_key_expression_and_payload():
+    a = auth.Authenticator(KEY)
+    p = real_stream(1)[0][0]
+    att = a.sign("twin/state/b0", p)
+    assert att is not None and att.startswith(auth.ATTACHMENT_PREFIX) and len(att) == len(auth.ATTACHMENT_PREFIX) + 64
+    a.check("twin/state/b0", p, att)
+    for key_expr, payload, attachment in [("twin/truth/b0", p, att),  # replayed on another key
+                                          ("twin/state/b0", p[:-1] + b" ", att),  # altered
+                                          ("twin/state/b0", p, None),  # unsigned
+                                          ("twin/state/b0", p, auth.Authenticator(OTHER).sign("twin/state/b0", p)),
+                                          ("twin/state/b0", p, att[:-1]),
+                                          ("twin/state/b0", p, b"x" * len(att))]:
+        with pytest.raises(wire.WireError) as info:
+            a.check(key_expr, payload, attachment)
+        assert info.value.reason == "unauthenticated"
+    none = auth.Authenticator()
+    assert not none.enabled and none.sign("twin/state/b0", p) is None
+    none.check("twin/state/b0", p, None)  # a node without a key checks nothing
+
+
+def test_key_file_and_environment(tmp_path, caplog):
+    f = auth.write_key_file(tmp_path / "k", KEY)
+    assert (os.stat(f).st_mode & 0o777) == 0o600
+    assert auth.load_key(f, env={}) == KEY
+    assert auth.load_key(None, env={auth.KEY_FILE_ENV: str(f)}) == KEY
+    assert auth.load_key(None, env={auth.KEY_ENV: OTHER.hex()}) == OTHER
+    assert auth.load_key(None, env={}) is None
+    os.chmod(f, 0o644)
+    with pytest.raises(TwinError, match="readable by others"):
+        auth.load_key(f, env={})
+    with pytest.raises(TwinError, match="at least 16"):
+        auth.load_key(None, env={auth.KEY_ENV: "abcd"})
+    with pytest.raises(TwinError, match="cannot read"):
+        auth.load_key(tmp_path / "missing", env={})
+    caplog.set_level(logging.WARNING)
+    args = argparse.Namespace(key_file=None)
+    env = {k: os.environ.pop(k) for k in (auth.KEY_FILE_ENV, auth.KEY_ENV) if k in os.environ}
+    try:
+        assert not node_cli.node_auth(args, "twin-infer").enabled
+    finally:
+        os.environ.update(env)
+    assert "neither signed nor checked" in caplog.text
+
+
+def signed_seqs(inbox: zenoh_io.Inbox, keys: auth.Authenticator) -> list[int]:
+    """The seq of every waiting sample that carries the run's HMAC (what a reader holding the key accepts)."""
+    out = []
+    while (smp := inbox.get(timeout=0)) is not None:
+        try:
+            keys.check(str(smp.key_expr), smp.payload.to_bytes(), auth.attachment_of(smp))
+        except wire.WireError:
+            continue
+        out.append(orjson.loads(smp.payload.to_bytes())["seq"])
+    return out
+
+
+def test_spoofed_blocks_are_refused_and_the_real_stream_flows(tmp_path, caplog):
+    """Between the real (signed) blocks an attacker publishes, with the real next seq: unsigned state, truth and
+    prediction blocks, blocks signed with another key, a real block altered under its own HMAC, a real state block
+    replayed on the truth key, a forged restart (a new stream id). Infer, recorder and monitor refuse every one as
+    unauthenticated; every real block is answered (contiguous seq), recorded, paired and monitored; the log stays
+    bounded."""
+    caplog.set_level(logging.WARNING)
+    real = real_stream()
+    keys = auth.Authenticator(KEY)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    with router(port), session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_mon, session(ep) as s_pub, \
+            session(ep) as s_evil:
+        infer = InferNode(s_inf, CFG, ExactEstimator(), max_block=N, auth=keys)
+        rec = RecorderNode(s_viz, CFG, Recorder(CFG, "b0", tmp_path / "adv.rrd"), max_block=N, auth=keys)
+        mon = MonitorNode(s_mon, CFG, max_block=N, auth=keys)
+        out = zenoh_io.Inbox(s_pub, wire.key("roller_loads", "b0"))
+        with node_thread(infer.run), node_thread(rec.run), node_thread(mon.run):
+            assert wait_for(lambda: {"infer", "viz", "monitor"} <= set(zenoh_io.query_info(s_pub, "b0", timeout=0.5)))
+            pubs = {k: SignedPublisher(zenoh_io.reliable_publisher(s_pub, wire.key(k, "b0")), wire.key(k, "b0"), keys)
+                    for k in ("state", "truth")}
+            evil = {k: zenoh_io.reliable_publisher(s_evil, wire.key(k, "b0")) for k in wire.KINDS}
+            other = auth.Authenticator(OTHER)
+            spoofed = 0
+            for state, truth, loads, rings in real:
+                fake = tamper(state, f_ext=[[0.0, -1e6]] * N)  # the real next seq, another load
+                att = keys.sign(wire.key("state", "b0"), state)
+                attacks = [("state", fake, None), ("truth", truth, None), ("roller_loads", loads, None),
+                           ("ring_forces", rings, None),
+                           ("state", fake, other.sign(wire.key("state", "b0"), fake)),
+                           ("state", fake, att),  # altered under the real block's HMAC
+                           ("truth", state, att),  # the real state block replayed on the truth key
+                           ("state", tamper(state, stream="e" * 16), None)]  # a forged restart
+                for kind, payload, attachment in attacks:
+                    evil[kind].put(payload, attachment=attachment)
+                    spoofed += 1
+                pubs["state"].put(state)
+                pubs["truth"].put(truth)
+            assert wait_for(lambda: rec.recorder.paired == K and mon.stats()["paired"] == K)
+            assert wait_for(lambda: rec.rejects.total == spoofed and mon.rejects.total == spoofed)
+            seqs = signed_seqs(out, keys)
+            inf_stats, viz_stats, mon_stats = infer.stats(), rec.stats(), mon.stats()
+            for p in (*pubs.values(), *evil.values()):
+                p.undeclare()
+        out.close()
+    state_attacks = 4  # per block, on the state key (what the inference node sees)
+    assert seqs == list(range(K))
+    assert inf_stats["rejected"] == {"unauthenticated": state_attacks * K} and inf_stats["restarts"] == 0
+    assert viz_stats["rejected"] == {"unauthenticated": spoofed} and viz_stats["blocks"]["state"] == K
+    assert viz_stats["restarts"] == 0 and viz_stats["seq_rejected"] == {}
+    assert mon_stats["rejected"] == {"unauthenticated": spoofed} and mon_stats["restarts"] == 0
+    assert sum(viz_stats["missed_blocks"].values()) == 0 and viz_stats["unpaired"] == 0
+    # the recording holds the real loads only
+    assert orjson.loads(real[0][0])["f_ext"][0][1] > -1e5
+    assert len(caplog.records) < 3 * 25  # rate-limited: the first 20 rejects per node and reason

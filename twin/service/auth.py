@@ -1,0 +1,157 @@
+"""Message authentication of the live twin: an HMAC-SHA256 of every data message, sent as its Zenoh attachment.
+
+``twin up`` (or compose, through a Docker secret) draws one random key per run and hands it to its nodes in a file
+readable by the owner only, named by :data:`KEY_FILE_ENV` (or, hex-encoded, in :data:`KEY_ENV`; never on a
+command line, where ``ps`` shows it). A node holding the key signs every message it publishes and rejects every
+state, truth, prediction, health or alerts message whose attachment is missing or wrong as ``unauthenticated``.
+
+The attachment is ``twin-hmac-sha256:`` followed by the 64 hex digits of HMAC-SHA256(key, key_expr + NUL +
+payload): the key expression (``twin/state/b0``) is covered, so a block cannot be replayed on another key, and the
+payload bytes whatever their encoding. Outside readers need nothing: they subscribe and ignore the attachment. A node
+without a key (a standalone run) neither signs nor checks, and says so once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import logging
+import os
+import secrets
+import stat
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+from twin.errors import TwinError
+from twin.service.wire import WireError
+
+log = logging.getLogger("twin.auth")
+#: environment variable naming the key file (hex text, 0600), and the one holding the hex key itself
+KEY_FILE_ENV = "TWIN_KEY_FILE"
+KEY_ENV = "TWIN_KEY"
+#: bytes of a generated key, and the fewest a key may have
+KEY_BYTES = 32
+MIN_KEY_BYTES = 16
+#: what every attachment starts with (the scheme, so another one can follow)
+ATTACHMENT_PREFIX = b"twin-hmac-sha256:"
+_DIGEST_HEX = 64
+
+
+def new_key() -> bytes:
+    """A random key of :data:`KEY_BYTES` bytes from the OS's CSPRNG."""
+    return secrets.token_bytes(KEY_BYTES)
+
+
+def write_key_file(path: Path, key: bytes) -> Path:
+    """Write ``key`` as hex text to a new file ``path`` readable and writable by its owner only (0600)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(key.hex() + "\n")
+    return Path(path)
+
+
+def _parse_key(text: str, where: str) -> bytes:
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        raise TwinError(f"the stream key in {where} is not hex text") from None
+    if len(key) < MIN_KEY_BYTES:
+        raise TwinError(f"the stream key in {where} has {len(key)} bytes; it needs at least {MIN_KEY_BYTES}")
+    return key
+
+
+def load_key(path: Path | None = None, env: Mapping[str, str] = os.environ) -> bytes | None:
+    """The run's key from ``path``, else the file named by :data:`KEY_FILE_ENV`, else :data:`KEY_ENV`; None when
+    none is given. TwinError for an unreadable or malformed key, or a key file others may read."""
+    if path is None and env.get(KEY_FILE_ENV):
+        path = Path(env[KEY_FILE_ENV])
+    if path is not None:
+        try:
+            mode = path.stat().st_mode
+            text = path.read_text()
+        except OSError as exc:
+            raise TwinError(f"cannot read the stream key file {path}: {exc.strerror}") from None
+        if mode & (stat.S_IRWXG | stat.S_IRWXO):
+            raise TwinError(f"the stream key file {path} is readable by others (mode {stat.S_IMODE(mode):o}); "
+                            f"chmod 600 it")
+        return _parse_key(text, str(path))
+    if env.get(KEY_ENV):
+        return _parse_key(env[KEY_ENV], f"${KEY_ENV}")
+    return None
+
+
+def mac(key: bytes, key_expr: str, payload: bytes) -> bytes:
+    """The attachment of ``payload`` on ``key_expr``: :data:`ATTACHMENT_PREFIX` + hex HMAC-SHA256."""
+    digest = hmac.new(key, key_expr.encode() + b"\0" + payload, hashlib.sha256).hexdigest()
+    return ATTACHMENT_PREFIX + digest.encode()
+
+
+class Authenticator:
+    """Signs and checks messages with one run's key (both no-ops without a key)."""
+
+    def __init__(self, key: bytes | None = None):
+        self._key = key
+
+    @property
+    def enabled(self) -> bool:
+        """Whether this node holds a key (signs what it publishes, rejects what fails the check)."""
+        return self._key is not None
+
+    def sign(self, key_expr: str, payload: bytes) -> bytes | None:
+        """The attachment to publish ``payload`` on ``key_expr`` with, or None without a key."""
+        return None if self._key is None else mac(self._key, str(key_expr), payload)
+
+    def check(self, key_expr: str, payload: bytes, attachment: bytes | None) -> None:
+        """WireError ``unauthenticated`` unless ``attachment`` is the HMAC of ``payload`` on ``key_expr`` (nothing
+        is checked without a key)."""
+        if self._key is None:
+            return
+        if attachment is None:
+            raise WireError("unauthenticated", f"{key_expr}: no HMAC attachment (not from this twin's nodes)")
+        if len(attachment) != len(ATTACHMENT_PREFIX) + _DIGEST_HEX or not attachment.startswith(ATTACHMENT_PREFIX):
+            raise WireError("unauthenticated", f"{key_expr}: the attachment is not a {ATTACHMENT_PREFIX.decode()} "
+                                               f"HMAC")
+        if not hmac.compare_digest(attachment, mac(self._key, str(key_expr), payload)):
+            raise WireError("unauthenticated", f"{key_expr}: the HMAC does not match (forged, altered, replayed on "
+                                               f"another key, or another run's key)")
+
+
+def attachment_of(sample: object) -> bytes | None:
+    """The attachment bytes of a received Zenoh sample, or None."""
+    att = getattr(sample, "attachment", None)
+    return None if att is None else att.to_bytes()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m twin.service.auth --env-file FILE``: write a new key as ``TWIN_KEY=<hex>`` to a new 0600 file (the
+    compose env file); ``--key-file FILE``: as hex text (a key file for ``--key-file`` / $TWIN_KEY_FILE)."""
+    import argparse
+
+    from twin.argtypes import Parser
+
+    p = Parser(prog="python -m twin.service.auth", description="Write a new random stream key to a new file "
+                                                                "readable by its owner only (0600).")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--env-file", type=Path, metavar="FILE", help=f"as {KEY_ENV}=<hex> (docker compose's env file)")
+    g.add_argument("--key-file", type=Path, metavar="FILE", help="as hex text (a node's --key-file)")
+    args: argparse.Namespace = p.parse_args(argv)
+    path = args.env_file or args.key_file
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        print(f"{p.prog}: error: {path} exists; remove it to draw a new key", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"{p.prog}: error: cannot create {path}: {exc.strerror}", file=sys.stderr)
+        return 2
+    key = new_key().hex()
+    with os.fdopen(fd, "w") as f:
+        f.write(f"{KEY_ENV}={key}\n" if args.env_file else key + "\n")
+    print(f"wrote a new stream key to {path} (mode 600)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
