@@ -74,6 +74,17 @@ def positive_int(text: str) -> int:
     return v
 
 
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from exc
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
 def add_bearing_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
     """--rollers, --clearance and --config; returns their actions (to forward them to a node process)."""
     g = p.add_argument_group("bearing")

@@ -8,7 +8,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from twin.service import node_cli, zenoh_io
+from twin.argtypes import nonneg_float, nonneg_int
+from twin.service import defaults, node_cli, zenoh_io
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -26,6 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--spawn", action="store_true", help="also start a local Rerun viewer and stream to it")
+    p.add_argument("--segment", type=nonneg_float, default=defaults.SEGMENT_S, metavar="S",
+                   help=f"close the file and start the next segment (<stem>-001.rrd, ...) every S seconds of stream "
+                        f"(default {defaults.SEGMENT_S:g}; 0 = one file)")
+    p.add_argument("--first-segment", type=nonneg_int, default=0, metavar="K",
+                   help="number of the first segment written (default 0: the --record file itself; a restarted "
+                        "recorder goes on after the segments written before)")
     node_cli.add_receiver_args(p)
     return p
 
@@ -41,7 +48,7 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
-                            spawn=args.spawn)
+                            spawn=args.spawn, segment_s=args.segment or None, first_segment=args.first_segment)
         RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period,
                      sample_period=node_cli.sample_period(args), auth=keys).run(stop)
     return 0

@@ -223,28 +223,41 @@ def load_zone_arc(angles: np.ndarray, loaded: np.ndarray, half_width: float) -> 
     return float(start - half_width), float(end + half_width)
 
 
+def segment_path(path: Path, index: int) -> Path:
+    """The file of segment ``index`` of a recording at ``path``: ``path`` itself for 0, else ``<stem>-<index>.rrd``
+    beside it (``twin.rrd``, ``twin-001.rrd``, ...: ``rerun twin*.rrd`` opens them as one recording)."""
+    return path if index == 0 else path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
+
+
 class Recorder:
-    """Turns decoded messages into Rerun columns; :meth:`close` flushes the file."""
+    """Turns decoded messages into Rerun columns; :meth:`close` flushes the file.
+
+    The file is written in segments of ``segment_s`` seconds of the timeline (None: one file): each segment is a
+    complete .rrd of its own (static parts and blueprint included, the same recording id, so the viewer merges
+    them), closed with its footer when the timeline passes its end, so a killed recorder loses at most the open
+    segment's unflushed tail. ``first_segment`` numbers the first file (a restarted recorder goes on after the
+    segments it wrote before).
+    """
 
     def __init__(self, cfg: BearingConfig, bearing_id: str, path: Path | None, viewer: str | None = None,
-                 spawn: bool = False, q_range: float | None = None):
+                 spawn: bool = False, q_range: float | None = None, segment_s: float | None = None,
+                 first_segment: int = 0, recording_id: str | None = None):
         if path is None and viewer is None and not spawn:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
+        if segment_s is not None and not segment_s > 0:
+            raise ValueError(f"segment length must be > 0 s, got {segment_s}")
         self.cfg, self.bearing_id = cfg, bearing_id
         #: the drawing's colour scale, 0..q_range N (fixed for the whole recording)
         self.q_range = load_range(cfg) if q_range is None else float(q_range)
-        self.rec = rr.RecordingStream("bearing-twin")
-        self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
-        sinks: list[Any] = []
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
-        if spawn:
-            self.rec.spawn(connect=False)
-        if viewer is not None or spawn:
-            sinks.append(rr.GrpcSink(viewer) if viewer else rr.GrpcSink())
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint(cfg, self.q_range))
-        self.path = path
+        self.path, self.viewer, self.segment_s = path, viewer, segment_s
+        self.recording_id = recording_id or f"bearing-twin-{bearing_id}"
+        self.segment = first_segment
+        #: every segment file written so far, the open one last
+        self.segments: list[str] = []
+        self._segment_end: float | None = None  # timeline time (s) at which the open segment closes
+        self._blueprint = blueprint(cfg, self.q_range)
+        self._live = viewer is not None or spawn  # every segment also streams to the viewer
+        self._open(spawn=spawn)
         self.trackers = {k: SeqTracker() for k in wire.KINDS}
         self.counts: Counter[str] = Counter()  # blocks logged per kind
         self.duplicates = 0  # blocks the sequence check skipped (any reason; per reason in seq_rejects)
@@ -266,6 +279,37 @@ class Recorder:
         self._draw_loads: dict[tuple[str, int], tuple[np.ndarray, float]] = {}
         self._fixed_angles = cfg.roller_angles()
         self._static()
+
+    def _open(self, spawn: bool = False) -> None:
+        """A new RecordingStream writing segment :attr:`segment` (and streaming to the viewer, if any)."""
+        self.rec = rr.RecordingStream("bearing-twin", recording_id=self.recording_id)
+        self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
+        sinks: list[Any] = []
+        if self.path is not None:
+            seg = segment_path(self.path, self.segment)
+            seg.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(seg)))
+            self.segments.append(str(seg))
+        if spawn:
+            self.rec.spawn(connect=False)
+        if self._live:
+            sinks.append(rr.GrpcSink(self.viewer) if self.viewer else rr.GrpcSink())
+        self.rec.set_sinks(*sinks, default_blueprint=self._blueprint)
+
+    def _advance_segment(self, t: float) -> None:
+        """Close the open segment and start the next once the timeline reaches ``t`` s past its end."""
+        if self.segment_s is None:
+            return
+        if self._segment_end is None:
+            self._segment_end = (math.floor(t / self.segment_s) + 1) * self.segment_s
+        elif t >= self._segment_end:
+            self.rec.flush()
+            self.rec.disconnect()  # the segment's footer: a complete file
+            log.info("closed recording segment %s", self.segments[-1] if self.segments else "(viewer only)")
+            self.segment += 1
+            self._segment_end = (math.floor(t / self.segment_s) + 1) * self.segment_s
+            self._open()
+            self._static()
 
     # -- static parts ---------------------------------------------------------------
     def _static(self) -> None:
@@ -363,6 +407,7 @@ class Recorder:
         if msg.stream not in self._epochs:  # the first kind to see a stream id opens its epoch
             self.new_stream(msg.stream)
         t = msg.times + self._epochs[msg.stream]
+        self._advance_segment(float(t[0]))
         self._t_end = max(self._t_end, float(t[-1]) + msg.dt)
         key = (msg.stream, msg.seq)
         if msg.kind == "state":
@@ -491,6 +536,7 @@ class Recorder:
     def add_document(self, kind: str, doc: dict[str, Any]) -> None:
         """Log one validated health or alerts document of the monitor node (see the module)."""
         offset = next(reversed(self._epochs.values()), 0.0)  # the latest stream's epoch (the monitor restarts with it)
+        self._advance_segment((doc["t1"] if kind == "health" else doc["t"]) + offset)
         if kind == "health":
             self._health(doc, doc["t1"] + offset)
         elif kind == "alerts":
@@ -570,7 +616,7 @@ class Recorder:
                 "missed_blocks": {k: t.missed for k, t in self.trackers.items()},
                 "duplicates": self.duplicates, "seq_rejected": dict(self.seq_rejects.counts),
                 "restarts": self.trackers["state"].restarts, "streams": len(self._epochs),
-                "drawings": self.drawings, "documents": dict(self.documents),
+                "drawings": self.drawings, "documents": dict(self.documents), "segments": list(self.segments),
                 "error_median_loaded_pct": self.last_error_pct, "path": str(self.path) if self.path else None}
 
     def close(self) -> None:

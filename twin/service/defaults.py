@@ -29,6 +29,8 @@ STATS_PERIOD = 5.0
 WAIT_SUBSCRIBERS = 10.0
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
+#: s of stream per recording segment (a SIGKILLed recorder loses at most the open segment's unflushed tail)
+SEGMENT_S = 60.0
 #: model the inference node serves
 MODEL = "default"
 #: the monitor node (twin-monitor): sliding window and health period (s of stream time), the s0 alert limit (ISO 76
