@@ -11,7 +11,8 @@ from test_hostile_streams import CFG, K, N, real_stream
 from test_live import rrd_rows
 
 from twin.service import wire
-from viz.recorder import Recorder, segment_path
+from twin.service.segments import next_free_segment, segment_path
+from viz.recorder import Recorder
 
 RERUN = Path(os.environ.get("VIRTUAL_ENV", Path(__file__).resolve().parents[1] / ".venv")) / "bin" / "rerun"
 
@@ -43,7 +44,7 @@ def test_segments_are_complete_recordings_that_together_hold_every_sample(tmp_pa
     # a restarted recorder goes on after the segments written before, overwriting none
     again = Recorder(CFG, "b0", tmp_path / "r.rrd", segment_s=seg, first_segment=3)
     again.close()
-    assert again.segments == [str(tmp_path / "r-003.rrd")]
+    assert again.segments == [str(tmp_path / "r-003.rrd")] and next_free_segment(tmp_path / "r.rrd") == 4
 
 
 def test_a_file_cut_short_fails_verification(tmp_path):

@@ -82,14 +82,21 @@ def run_twin_up(tmp_path, stop_after_blocks: int | None, truth: list[wire.Messag
     return out, received
 
 
+def final_line(out: str) -> str:
+    """The summary's ``twin up: final:`` line."""
+    return next(line for line in out.splitlines() if line.startswith("twin up: final:"))
+
+
 def test_twin_up_stops_cleanly_on_sigterm(tmp_path):
     out, received = run_twin_up(tmp_path, stop_after_blocks=10)
     blocks = len(received)
     assert blocks >= 10 and [m.seq for m in received] == list(range(blocks))
-    assert f"recorded {blocks:>6d} missed 0" in out.splitlines()[-2]  # the final summary
-    assert "| health s0 " in out.splitlines()[-2]  # the monitor was up and stopped in order
+    assert f"recorded {blocks:>6d} missed 0" in final_line(out)  # the final summary
+    assert "| health s0 " in final_line(out)  # the monitor was up and stopped in order
     for series in ("truth", "pred"):
         assert len(rrd_rows(tmp_path / "up.rrd", f"rollers/r08/{series}")) == blocks * BLOCK
+    assert f"answered {blocks}, recorded {blocks}, paired {blocks}, missed 0, unpaired 0, pending 0" in out
+    assert "twin up: restarts: none" in out and f"twin up: recording segments: {tmp_path / 'up.rrd'}" in out
 
 
 def test_twin_up_end_to_end(tmp_path):
@@ -98,6 +105,7 @@ def test_twin_up_end_to_end(tmp_path):
     rrd = tmp_path / "up.rrd"
     blocks = round(DURATION * RATE / BLOCK)
     assert "recorded" in out and f"recorded {blocks:>6d} missed 0" in out
+    assert f"twin up: blocks: published {blocks}, answered {blocks}, recorded {blocks}, paired {blocks}, missed 0" in out
     assert "at 3000 rpm" in out and " 3000 rpm lag" in out  # the demo turns, and the summary lines say so
     assert [m.seq for m in received] == list(range(blocks))
     assert {m.model for m in received} == {received[0].model} and received[0].model.startswith("gnn-")
@@ -124,7 +132,7 @@ def test_twin_up_end_to_end(tmp_path):
     assert err and max(err) < 0.1  # the summary line's median error, printed to 2 decimals
     # the monitor ran too: health once a second of stream (s0 6.8 at F0 = 13 kN, 3.4 once the window holds 2 F0),
     # no finding on the healthy bearing, recorded with its panels
-    assert "health s0 6.83 findings: none" in out and "health s0 3.42 findings: none" in out.splitlines()[-2]
+    assert "health s0 6.83 findings: none" in out and "health s0 3.42 findings: none" in final_line(out)
     t_h, s0 = scalars(rrd, "health/s0")
     assert len(t_h) >= 2 and np.allclose(np.diff(t_h), 1.0)
     assert abs(s0[0, 0] - 6.83) < 0.02 and abs(s0[1, 0] - 3.42) < 0.02 and np.all(s0[:, 1] == 2.0)

@@ -45,6 +45,7 @@ from twin.config import BearingConfig
 from twin.physics.contact import LOADED_FRACTION
 from twin.physics.paper import DEFAULT_LOAD
 from twin.service import wire
+from twin.service.segments import segment_path
 from twin.service.stream import Rejects, SeqTracker
 
 log = logging.getLogger("twin.viz")
@@ -221,12 +222,6 @@ def load_zone_arc(angles: np.ndarray, loaded: np.ndarray, half_width: float) -> 
     start = a[(k + 1) % len(a)]
     end = start + 2 * np.pi - gaps[k]
     return float(start - half_width), float(end + half_width)
-
-
-def segment_path(path: Path, index: int) -> Path:
-    """The file of segment ``index`` of a recording at ``path``: ``path`` itself for 0, else ``<stem>-<index>.rrd``
-    beside it (``twin.rrd``, ``twin-001.rrd``, ...: ``rerun twin*.rrd`` opens them as one recording)."""
-    return path if index == 0 else path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
 
 
 class Recorder:

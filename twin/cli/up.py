@@ -10,19 +10,31 @@ records the monitor's last documents).
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from twin.argtypes import add_bearing_args, forwarded, positive_float, positive_int
+from twin.argtypes import (
+    add_bearing_args,
+    bearing_from_args,
+    forwarded,
+    nonneg_float,
+    nonneg_int,
+    positive_float,
+    positive_int,
+)
 from twin.errors import TwinError
 from twin.service import defaults
-from twin.service.node_cli import LOG_LEVELS, add_simulator_args, bearing_id
+from twin.service.node_cli import LOG_LEVELS, PARENT_PID_ENV, add_simulator_args, bearing_id
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
 DRAIN_TIMEOUT = 15.0  # s for the recorder to pair the last blocks after the simulator stopped
@@ -30,6 +42,33 @@ STOP_TIMEOUT = 20.0  # s a node gets to flush and exit after SIGTERM before it i
 #: s between the router's polls of the nodes' twin/info while waiting or draining
 READY_POLL = 0.2
 DRAIN_POLL = 0.3
+#: restarts of each node per run before twin up stops and exits 1; the backoff before restart k (s): first * 2^k,
+#: at most max
+RESTART_BUDGET = 5
+BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.5, 8.0
+#: the nodes, in the order they stop (the simulator first, the recorder last)
+NODE_ORDER = ("sim", "infer", "monitor", "viz")
+#: linux/prctl.h: the signal a process gets when its parent dies
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """In a child before exec (``preexec_fn``): ask Linux for SIGTERM when the parent dies, even by SIGKILL."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the nodes' parent watchdog (twin.service.node_cli) remains
+        pass
+
+
+def port_in_use(port: int, host: str = defaults.HOST) -> bool:
+    """Whether something listens on ``host:port`` already (another twin, a zenohd)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a TIME_WAIT left by an earlier run is no owner
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+    return False
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,6 +92,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds between summary lines (default 1)")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="warning",
                    help="log level of the nodes (default warning)")
+    p.add_argument("--segment", type=nonneg_float, default=defaults.SEGMENT_S, metavar="S",
+                   help=f"recording segment length in s of stream (default {defaults.SEGMENT_S:g}; 0 = one file)")
+    p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
+                   help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     sim_actions = add_simulator_args(p)
     for a in sim_actions:
         if a.dest == "speed_rpm":  # the demo turns; twin-sim alone defaults to the stationary bearing
@@ -96,7 +139,8 @@ def _fmt(info: dict[str, dict[str, Any]]) -> str:
 
 
 class Twin:
-    """The router session plus the node processes, with orderly start and stop."""
+    """The router session plus the node processes: orderly start and stop, and supervision (a node that dies is
+    restarted after an exponential backoff, up to a restart budget)."""
 
     def __init__(self, args: argparse.Namespace):
         self.args = args
@@ -104,30 +148,103 @@ class Twin:
 
         self.endpoint = f"tcp/{defaults.HOST}:{args.port}"
         self.procs: dict[str, subprocess.Popen] = {}
+        self.cmds: dict[str, list[str]] = {}
+        self.restarts: Counter[str] = Counter()
+        #: every exit twin up did not ask for: node, status, s since start, what was done about it
+        self.events: list[dict[str, Any]] = []
+        self.failed: dict[str, str] = {}  # node -> why twin up gave up on it
+        self._pending: dict[str, float] = {}  # node -> monotonic time of its restart
+        self._stopping: set[str] = set()
+        self.finished: set[str] = set()  # nodes that ended by themselves with status 0 (the simulator's --duration)
+        #: last twin/info stats of each node's current process, and the final ones of its earlier processes
+        self.last: dict[str, dict[str, Any]] = {}
+        self.previous: dict[str, list[dict[str, Any]]] = {n: [] for n in NODE_ORDER}
+        self.t0 = time.monotonic()
         self._zenoh_io = zenoh_io
+        if port_in_use(args.port):
+            raise TwinError(f"port {args.port} on {defaults.HOST} is in use (another twin up or a Zenoh router "
+                            f"serves it): stop that one or choose another --port")
         try:
             self.router = zenoh_io.open_session(zenoh_io.router_options(args.port))
         except TwinError as exc:
-            raise TwinError(f"cannot start the Zenoh router on {self.endpoint} (port in use?): {exc}") from exc
+            raise TwinError(f"cannot start the Zenoh router on {self.endpoint}: {exc}") from None
         # the run's stream key: a 0600 file in a 0700 directory, named to the nodes by an environment variable
         self._key_dir = Path(tempfile.mkdtemp(prefix="twin-key-"))
         self.key_file = auth.write_key_file(self._key_dir / "stream.key", auth.new_key())
-        self._env = {**os.environ, "PYTHONUNBUFFERED": "1", auth.KEY_FILE_ENV: str(self.key_file)}
+        self._env = {**os.environ, "PYTHONUNBUFFERED": "1", auth.KEY_FILE_ENV: str(self.key_file),
+                     PARENT_PID_ENV: str(os.getpid())}
         self._env.pop(auth.KEY_ENV, None)
+        self._info_q = zenoh_io.serve_info(self.router, args.bearing_id, self._info)
+        from twin.service import wire
+
+        self._token = self.router.liveliness().declare_token(wire.liveliness_key("supervisor", args.bearing_id))
+
+    def _info(self) -> bytes:
+        from twin.service import wire
+
+        return wire.info_payload("supervisor", self.args.bearing_id, bearing_from_args(self.args), None,
+                                 self.supervision())
+
+    def supervision(self) -> dict[str, Any]:
+        """What the supervisor did: restarts per node, every unexpected exit, nodes given up on, recording segments."""
+        segs = list(dict.fromkeys(s for st in [*self.previous["viz"], self.last.get("viz", {})]
+                                  for s in st.get("segments", [])))
+        return {"restarts": dict(self.restarts), "exits": list(self.events), "failed": dict(self.failed),
+                "max_restarts": self.args.max_restarts, "segments": segs, "uptime_s": time.monotonic() - self.t0}
 
     def spawn(self, name: str, cmd: list[str]) -> None:
-        """Start a node process in its own session (Ctrl-C reaches only `twin up`)."""
-        self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env=self._env)
+        """Start a node process in its own session (Ctrl-C reaches only `twin up`), dying with `twin up`."""
+        self.cmds[name] = cmd
+        self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env=self._env, preexec_fn=die_with_parent)
 
     def info(self) -> dict[str, dict[str, Any]]:
-        """Every node's twin/info reply, by node name."""
-        return self._zenoh_io.query_info(self.router, self.args.bearing_id, timeout=0.5)
+        """Every node's twin/info reply, by node name (the supervisor's own left out); remembers the stats."""
+        out = self._zenoh_io.query_info(self.router, self.args.bearing_id, timeout=0.5)
+        out.pop("supervisor", None)
+        for name, doc in out.items():
+            p = self.procs.get(name)
+            if p is not None and p.poll() is None:
+                self.last[name] = doc["stats"]
+        return out
 
-    def check_alive(self) -> None:
-        """TwinError if the inference, monitor or recorder node has exited."""
-        for name, p in self.procs.items():
-            if name != "sim" and p.poll() is not None:
-                raise TwinError(f"the {name} node exited with status {p.returncode} (see its messages above)")
+    def supervise(self) -> None:
+        """Restart the nodes that died (after their backoff), note those that finished; TwinError once a node
+        has used up its restarts."""
+        now = time.monotonic()
+        for name, p in list(self.procs.items()):
+            rc = p.poll()
+            if rc is None or name in self._pending or name in self._stopping or name in self.finished:
+                continue
+            if name == "sim" and rc == 0:
+                self.finished.add(name)
+                continue
+            self.previous[name].append(self.last.pop(name, {}))
+            n = self.restarts[name]
+            event = {"node": name, "status": rc, "at_s": round(now - self.t0, 3)}
+            self.events.append(event)
+            if n >= self.args.max_restarts:
+                self.failed[name] = f"exited with status {rc} after {n} restart(s)"
+                event["action"] = "gave up"
+                raise TwinError(f"the {name} node exited with status {rc} and has used its {n} restart(s)")
+            delay = min(BACKOFF_MAX_S, BACKOFF_FIRST_S * 2 ** n)
+            event["action"] = f"restart in {delay:g} s"
+            self._pending[name] = now + delay
+            print(f"twin up: the {name} node exited with status {rc}; restarting it in {delay:g} s "
+                  f"(restart {n + 1} of {self.args.max_restarts})", file=sys.stderr, flush=True)
+        for name, at in list(self._pending.items()):
+            if now >= at:
+                del self._pending[name]
+                self.restarts[name] += 1
+                self.spawn(name, self._restart_cmd(name))
+
+    def _restart_cmd(self, name: str) -> list[str]:
+        cmd = list(self.cmds[name])
+        if name == "viz" and "--first-segment" in cmd:  # never overwrite the segments written before
+            from twin.service.segments import next_free_segment
+
+            i = cmd.index("--first-segment")
+            cmd[i + 1] = str(next_free_segment(self.args.record, int(cmd[i + 1])))
+        return cmd
 
     def wait_ready(self, names: set[str], stop: Any) -> None:
         """Block until the named nodes answer on twin/info (TwinError after READY_TIMEOUT)."""
@@ -135,7 +252,7 @@ class Twin:
         while True:
             if stop.is_set():
                 raise KeyboardInterrupt
-            self.check_alive()
+            self.supervise()
             if names <= set(self.info()):
                 return
             if time.monotonic() > deadline:
@@ -148,8 +265,12 @@ class Twin:
         last: tuple = ()
         info: dict[str, dict[str, Any]] = {}
         while time.monotonic() < deadline:
+            self.supervise()
             info = self.info()
             if "viz" not in info:
+                if "viz" in self._pending or self.procs["viz"].poll() is not None:
+                    time.sleep(DRAIN_POLL)
+                    continue
                 break
             v = info["viz"]["stats"]
             now = (v["blocks"].get("state", 0), v["paired"])
@@ -165,8 +286,10 @@ class Twin:
     def stop_proc(self, name: str) -> int | None:
         """SIGTERM a node, kill it after STOP_TIMEOUT; returns its exit status."""
         p = self.procs.get(name)
+        self._pending.pop(name, None)
         if p is None:
             return None
+        self._stopping.add(name)
         if p.poll() is None:
             p.terminate()
             try:
@@ -179,14 +302,62 @@ class Twin:
 
     def close(self) -> dict[str, int | None]:
         """Stop the nodes (simulator first) and the router; returns their exit statuses."""
-        codes = {name: self.stop_proc(name) for name in ("sim", "infer", "monitor", "viz")}
+        codes = {name: self.stop_proc(name) for name in NODE_ORDER}
+        self._info_q.undeclare()
+        self._token.undeclare()
         self.router.close()
         shutil.rmtree(self._key_dir, ignore_errors=True)
         return codes
 
+    def totals(self, final: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        """The run's block accounting over every process of each node: published, answered, recorded (state),
+        paired, missed, unpaired and pending at the end, and rejects per node and reason."""
+        def runs(name: str) -> list[dict[str, Any]]:
+            cur = final.get(name, {}).get("stats") or self.last.get(name)
+            return [*self.previous[name], *([cur] if cur else [])]
+
+        def total(name: str, f: Any) -> int:
+            return int(sum(f(st) for st in runs(name) if st))
+
+        rejects: dict[str, dict[str, int]] = {}
+        for name in NODE_ORDER:
+            c: Counter[str] = Counter()
+            for st in runs(name):
+                c.update((st or {}).get("rejected", {}))
+                c.update({f"sequence:{k}": v for k, v in (st or {}).get("seq_rejected", {}).items()})
+            rejects[name] = dict(c)
+        return {"published": total("sim", lambda s: s.get("blocks", 0)),
+                "answered": total("infer", lambda s: s.get("blocks", 0)),
+                "recorded": total("viz", lambda s: s.get("blocks", {}).get("state", 0)),
+                "paired": total("viz", lambda s: s.get("paired", 0)),
+                "missed": total("viz", lambda s: sum(s.get("missed_blocks", {}).values()))
+                + total("infer", lambda s: s.get("missed_blocks", 0)),
+                "unpaired": total("viz", lambda s: s.get("unpaired", 0)),
+                "pending": total("viz", lambda s: sum(s.get("pending", {}).values())),
+                "rejects": rejects}
+
+
+def _report(twin: Twin, final: dict[str, dict[str, Any]], expected: int | None) -> list[str]:
+    """The closing summary lines: which node said what, rejects per node and reason, restarts, blocks."""
+    t = twin.totals(final)
+    if expected is not None and "sim" in twin.finished and not twin.restarts["sim"]:
+        t["published"] = max(t["published"], expected)  # the simulator's last second, after its last info reply
+    rej = "; ".join(f"{n} " + (", ".join(f"{k} {v}" for k, v in sorted(r.items())) or "none")
+                    for n, r in t["rejects"].items() if n in twin.procs)
+    sup = twin.supervision()
+    restarts = ", ".join(f"{n} {k}" for n, k in sup["restarts"].items()) or "none"
+    exits = "; ".join(f"{e['node']} status {e['status']} at {e['at_s']:.1f} s ({e['action']})" for e in sup["exits"])
+    lines = [f"twin up: final: {_fmt(final)}",
+             f"twin up: blocks: published {t['published']}, answered {t['answered']}, recorded {t['recorded']}, "
+             f"paired {t['paired']}, missed {t['missed']}, unpaired {t['unpaired']}, pending {t['pending']}",
+             f"twin up: rejected: {rej}",
+             f"twin up: restarts: {restarts}" + (f" ({exits})" if exits else ""),
+             f"twin up: recording segments: {', '.join(sup['segments']) or '-'}"]
+    return lines
+
 
 def run(args: argparse.Namespace) -> int:
-    """Run the twin until the simulator ends, Ctrl-C or SIGTERM; 1 if a node failed."""
+    """Run the twin until the simulator ends, Ctrl-C or SIGTERM; 1 if a node kept failing or blocks were lost."""
     from twin.service import zenoh_io
 
     if args.record.suffix != ".rrd":
@@ -195,12 +366,14 @@ def run(args: argparse.Namespace) -> int:
     twin = Twin(args)
     codes: dict[str, int | None] = {}
     final: dict[str, dict[str, Any]] = {}
+    error: str | None = None
     try:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
         rate = ["--sample-rate", repr(float(args.sample_rate))]  # every receiver checks dt against the configured rate
         twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model, *rate))
-        viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else []), *rate]
+        viz_extra = ["--record", str(args.record), "--segment", repr(float(args.segment)), "--first-segment", "0",
+                     *(["--spawn"] if args.viewer else []), *rate]
         twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
         twin.spawn("monitor", _node_cmd("monitor_node", args, ep, *rate))
         twin.wait_ready({"infer", "viz", "monitor"}, stop)
@@ -211,19 +384,39 @@ def run(args: argparse.Namespace) -> int:
               flush=True)
         t0 = time.monotonic()
         while not stop.wait(args.summary_period):
-            twin.check_alive()
+            twin.supervise()
             print(f"[{time.monotonic() - t0:6.1f} s] {_fmt(twin.info())}", flush=True)
-            if twin.procs["sim"].poll() is not None:
+            if "sim" in twin.finished:
                 break
+        twin.info()  # the simulator's last count before it is stopped
         if twin.procs["sim"].poll() is None:
             twin.stop_proc("sim")
+        twin.supervise()
         final = twin.drain()
+    except TwinError as exc:
+        error = str(exc)
     finally:
         codes = twin.close()
-    print(f"twin up: final: {_fmt(final)}")
-    print(f"twin up: recording written to {args.record}")
-    failed = {k: c for k, c in codes.items() if c not in (0, None)}
+    expected = None
+    if args.duration is not None:
+        expected = max(1, round(args.duration * args.sample_rate / args.block))
+    for line in _report(twin, final, expected):
+        print(line)
+    print(f"twin up: recording written to {args.record}" + (" (and its segments above)" if args.segment else ""))
+    t = twin.totals(final)
+    problems = []
+    if error:
+        problems.append(error)
+    failed = {k: c for k, c in codes.items() if c not in (0, None, -signal.SIGTERM)}
     if failed:
-        print(f"twin up: error: node(s) exited with status {failed}", file=sys.stderr)
+        problems.append(f"node(s) exited with status {failed}")
+    lost = t["missed"] + t["unpaired"] + t["pending"]
+    published = t["published"] if expected is None or twin.restarts["sim"] else max(t["published"], expected)
+    if lost or (published and t["paired"] < published):
+        problems.append(f"blocks lost for good: {max(lost, published - t['paired'])} (published {published}, "
+                        f"paired {t['paired']}, missed {t['missed']}, unpaired {t['unpaired']}, "
+                        f"pending {t['pending']})")
+    if problems:
+        print(f"twin up: error: {'; '.join(problems)}", file=sys.stderr)
         return 1
     return 0

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -20,6 +24,30 @@ from twin.physics.profiles import PROFILES
 from twin.service import auth, defaults, wire, zenoh_io
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+#: the environment variable ``twin up`` names itself in (its PID): a node whose parent is no longer that process
+#: stops as on SIGTERM (the fallback of the parent-death signal twin up asks Linux for)
+PARENT_PID_ENV = "TWIN_PARENT_PID"
+#: s between the watchdog's looks at the parent
+PARENT_POLL_S = 0.5
+
+
+def watch_parent(env: dict[str, str] | None = None) -> threading.Thread | None:
+    """When :data:`PARENT_PID_ENV` names a PID, a daemon thread that sends this process SIGTERM once its parent is
+    no longer that process (re-parented: the supervisor died, even by SIGKILL); None otherwise."""
+    text = (os.environ if env is None else env).get(PARENT_PID_ENV)
+    if not text or not text.isdigit():
+        return None
+    parent = int(text)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        logging.getLogger("twin.node").warning("the supervisor (PID %d) is gone: stopping", parent)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    th = threading.Thread(target=watch, name="parent-watchdog", daemon=True)
+    th.start()
+    return th
 
 
 def bearing_id(text: str) -> str:
@@ -119,6 +147,7 @@ def run_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argpars
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {prog} %(levelname)s %(message)s")
+    watch_parent()
     try:
         return int(body(args) or 0)
     except TwinError as exc:

@@ -84,7 +84,8 @@ DT_RTOL = 1e-6
 #: accepted sample periods (s): 1 ns to 1 s, else ``bad_time``
 MIN_DT, MAX_DT = 1e-9, 1.0
 MAX_ROLLERS = 256
-NODES = ("sim", "infer", "viz", "monitor")
+#: the nodes (``supervisor``: ``twin up`` itself, answering twin/info with its restarts and segments)
+NODES = ("sim", "infer", "viz", "monitor", "supervisor")
 #: document kinds the monitor node publishes on ``twin/<kind>/<bearing_id>``: one health document per evaluation,
 #: one alert per event (not sample blocks: no ``seq`` pairing with the state stream)
 MONITOR_KINDS = ("health", "alerts")

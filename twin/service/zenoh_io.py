@@ -103,12 +103,20 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
     return cfg
 
 
+_RUST_PATH_RE = re.compile(r"\s*(at\s+)?\S+\.rs:\d+(:\d+)?\.?")
+
+
+def zenoh_message(exc: BaseException) -> str:
+    """A Zenoh error's message in one line, without the Rust source locations Zenoh appends."""
+    return " ".join(_RUST_PATH_RE.sub("", str(exc)).split()) or type(exc).__name__
+
+
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a session; a peer opens even when the router is not up yet and connects when it is."""
     try:
         return zenoh.open(build_config(opts))
     except zenoh.ZError as exc:
-        raise TwinError(f"cannot open a Zenoh session ({opts.mode or 'peer'}): {exc}") from exc
+        raise TwinError(f"cannot open a Zenoh session ({opts.mode or 'peer'}): {zenoh_message(exc)}") from None
 
 
 def router_options(port: int = defaults.PORT, host: str = defaults.HOST) -> ZenohOptions:

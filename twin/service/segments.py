@@ -1,0 +1,19 @@
+"""Names of a recording's segment files (shared by the recorder and ``twin up``, which imports no Rerun)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def segment_path(path: Path, index: int) -> Path:
+    """The file of segment ``index`` of a recording at ``path``: ``path`` itself for 0, else ``<stem>-<index>.rrd``
+    beside it (``twin.rrd``, ``twin-001.rrd``, ...: ``rerun twin*.rrd`` opens them as one recording)."""
+    return path if index == 0 else path.with_name(f"{path.stem}-{index:03d}{path.suffix}")
+
+
+def next_free_segment(path: Path, after: int = 0) -> int:
+    """The first segment index above ``after`` whose file does not exist (where a restarted recorder goes on)."""
+    k = after + 1
+    while segment_path(path, k).exists():
+        k += 1
+    return k
