@@ -105,7 +105,7 @@ def test_twin_up_end_to_end(tmp_path):
     rrd = tmp_path / "up.rrd"
     blocks = round(DURATION * RATE / BLOCK)
     assert "recorded" in out and f"recorded {blocks:>6d} missed 0" in out
-    assert f"twin up: blocks: published {blocks}, answered {blocks}, recorded {blocks}, paired {blocks}, missed 0" in out
+    assert f"blocks: published {blocks}, answered {blocks}, recorded {blocks}, paired {blocks}, missed 0" in out
     assert "at 3000 rpm" in out and " 3000 rpm lag" in out  # the demo turns, and the summary lines say so
     assert [m.seq for m in received] == list(range(blocks))
     assert {m.model for m in received} == {received[0].model} and received[0].model.startswith("gnn-")
