@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 
 from infer_node.node import InferNode, load_estimator
-from twin.service import node_cli, zenoh_io
+from twin.service import node_cli, wire, zenoh_io
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,8 +20,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="'default' (the shipped model) or a model path (default: default)")
     p.add_argument("--threads", type=int, default=1, metavar="N",
                    help="torch intra-op threads (default 1: the other nodes need the other core)")
+    p.add_argument("--resume", type=resume_point, default=None, metavar="STREAM:SEQ",
+                   help="skip the blocks of stream id STREAM up to SEQ (answered by the process before this one, "
+                        "delivered again from the simulator's cache; twin up passes it when it restarts the node)")
     node_cli.add_receiver_args(p)
     return p
+
+
+def resume_point(text: str) -> tuple[str, int]:
+    """argparse type: ``STREAM:SEQ``, a stream id and a seq."""
+    stream, _, seq = text.partition(":")
+    if not re.match(wire.STREAM_PATTERN, stream) or not seq.isdigit():
+        raise argparse.ArgumentTypeError(f"not STREAM:SEQ (16 hex digits, a colon, a seq): {text!r}")
+    return stream, int(seq)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -33,7 +45,8 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period,
-                  sample_period=node_cli.sample_period(args), auth=keys).run(stop)
+                  sample_period=node_cli.sample_period(args), auth=keys, cache_blocks=args.cache_blocks,
+                  resume=args.resume).run(stop)
     return 0
 
 

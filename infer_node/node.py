@@ -52,11 +52,17 @@ class InferNode:
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
                  max_block: int = wire.NODE_MAX_BLOCK, seq_window: int = SEQ_WINDOW,
-                 sample_period: float | None = None, auth: Authenticator | None = None):
+                 sample_period: float | None = None, auth: Authenticator | None = None,
+                 cache_blocks: int = defaults.CACHE_BLOCKS, resume: tuple[str, int] | None = None):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
         #: the run's key: state blocks must carry its HMAC, predictions are signed with it (no-op without one)
         self.auth = auth or Authenticator()
         self._state_key = wire.key("state", bearing_id)
+        self.cache_blocks = cache_blocks
+        #: (stream id, seq): the last block an earlier process of this node answered; the blocks up to it that the
+        #: publisher's cache delivers again are skipped (counted in ``skipped``), so a restart resumes at the next one
+        self.resume = resume
+        self.skipped = 0
         self.stats_period = stats_period
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
@@ -81,7 +87,8 @@ class InferNode:
                     "lag_last_s": float(lat[-1]), "rejected": dict(self.rejects.counts),
                     "rejected_total": self.rejects.total, "missed_blocks": self.seq.missed,
                     "restarts": self.seq.restarts, "stream": self.seq.stream,
-                    "authenticated": self.auth.enabled, "uptime_s": time.time() - self.started}
+                    "authenticated": self.auth.enabled,
+                    "skipped": self.skipped, "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
         return wire.info_payload("infer", self.bearing_id, self.cfg, self.est.card, self.stats())
@@ -104,6 +111,11 @@ class InferNode:
             # by the cage angle, checked here; seq and t0 against the stream's history by the tracker
             state = wire.decode(payload, kind="state", n_rollers=self.cfg.n_rollers, bearing_id=self.bearing_id,
                                 dt=self.sample_period, max_n=self.max_block)
+            if self.resume is not None and state.stream == self.resume[0] and self.seq.stream is None:
+                if state.seq <= self.resume[1]:
+                    with self._lock:
+                        self.skipped += 1  # answered by the process before this one
+                    return None
             if self.seq.is_new(state.stream):
                 self.new_stream(state.stream)
             gap = self.seq.accept_message(state)
@@ -152,7 +164,8 @@ class InferNode:
         bid = self.bearing_id
         self.warm_up()
         with NodeRuntime(self.session, "infer", bid, self._info, subscribes=(wire.key("state", bid),),
-                         publishes=("roller_loads", "ring_forces"), auth=self.auth) as rt:
+                         publishes=("roller_loads", "ring_forces"), auth=self.auth,
+                         cache_blocks=self.cache_blocks) as rt:
             inbox = rt.inbox(wire.key("state", bid))
             pub_loads, pub_rings = rt.publisher("roller_loads"), rt.publisher("ring_forces")
             log.info("serving model %s for Z = %d on %s", self.est.model_id, self.cfg.n_rollers,

@@ -47,7 +47,7 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         MonitorNode(session, cfg, settings, bearing_id=args.bearing_id, stats_period=args.stats_period,
-                    sample_period=node_cli.sample_period(args), auth=keys).run(stop)
+                    sample_period=node_cli.sample_period(args), auth=keys, cache_blocks=args.cache_blocks).run(stop)
     return 0
 
 

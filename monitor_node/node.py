@@ -33,8 +33,9 @@ class MonitorNode:
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: MonitorSettings | None = None,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = defaults.STATS_PERIOD,
                  max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None,
-                 auth: Authenticator | None = None):
+                 auth: Authenticator | None = None, cache_blocks: int = defaults.CACHE_BLOCKS):
         self.session, self.cfg, self.bearing_id = session, cfg, bearing_id
+        self.cache_blocks = cache_blocks
         self.auth = auth or Authenticator()  # every block must carry the run's HMAC; documents are signed
         self.settings = settings or MonitorSettings()
         self.max_block = max_block
@@ -110,7 +111,7 @@ class MonitorNode:
         bid = self.bearing_id
         keys = {kind: wire.key(kind, bid) for kind in STREAMS}
         with NodeRuntime(self.session, "monitor", bid, self._info, subscribes=tuple(keys.values()),
-                         publishes=wire.MONITOR_KINDS, auth=self.auth) as rt:
+                         publishes=wire.MONITOR_KINDS, auth=self.auth, cache_blocks=self.cache_blocks) as rt:
             inboxes = {kind: rt.inbox(k) for kind, k in keys.items()}
             pubs = {kind: rt.publisher(kind) for kind in wire.MONITOR_KINDS}
             s = self.settings

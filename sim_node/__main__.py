@@ -30,7 +30,7 @@ def _run(args: argparse.Namespace) -> int:
     keys = node_cli.node_auth(args, "twin-sim")
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        SimNode(session, cfg, settings, auth=keys).run(stop)
+        SimNode(session, cfg, settings, auth=keys, cache_blocks=args.cache_blocks).run(stop)
     return 0
 
 

@@ -92,8 +92,9 @@ class SimNode:
     """
 
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: SimSettings,
-                 auth: Authenticator | None = None):
+                 auth: Authenticator | None = None, cache_blocks: int = defaults.CACHE_BLOCKS):
         self.session, self.cfg, self.s = session, cfg, settings
+        self.cache_blocks = cache_blocks  # blocks of state and truth kept for subscribers that recover them
         self.auth = auth or Authenticator()  # signs every state and truth block (no-op without a key)
         self.profile = settings.load_profile(cfg)
         check_dent_resolution(cfg, settings.shaft_speed)
@@ -136,7 +137,8 @@ class SimNode:
     def run(self, stop: threading.Event) -> int:
         """Publish until ``stop`` is set or ``duration`` is reached; returns the blocks published."""
         bid, n = self.s.bearing_id, self.s.block
-        with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth"), auth=self.auth) as rt:
+        with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth"), auth=self.auth,
+                         cache_blocks=self.cache_blocks) as rt:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)

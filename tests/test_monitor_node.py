@@ -86,6 +86,7 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
                                        shaft_speed=RPM_DEMO * RPM, period_s=300.0, wait_subscribers=5)
                 assert SimNode(s_sim, cfg, settings).run(stop) == n_blocks
                 assert wait_for(lambda want=run * n_blocks: mon.stats()["paired"] == want)
+            assert wait_for(lambda: mon.stats()["published"]["health"] == 8)  # the last one is put after pairing
             info = zenoh_io.query_info(s_cli, "b0")["monitor"]
             got = []
             while (smp := inbox.get(timeout=0.2)) is not None:

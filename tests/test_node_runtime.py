@@ -117,7 +117,7 @@ def test_declared_streams_first_then_token_and_info_undeclared_in_reverse():
     """Streams, token, info on enter; info, token, then the streams in reverse on exit, also when the body raises."""
     s = FakeSession()
     rt = NodeRuntime(s, "infer", "b0", bytes, subscribes=("twin/state/b0",),  # type: ignore[arg-type]
-                     publishes=("roller_loads", "ring_forces"))
+                     publishes=("roller_loads", "ring_forces"), advanced=False)
     with pytest.raises(KeyError, match="body failed"), rt:
         raise KeyError("body failed")
     assert s.log == [
@@ -132,7 +132,7 @@ def test_declared_streams_first_then_token_and_info_undeclared_in_reverse():
 def test_failed_declaration_undeclares_the_earlier_ones():
     """A declaration that fails on enter leaves nothing declared behind."""
     s = FakeSession(fail="token")
-    rt = NodeRuntime(s, "viz", "b0", bytes, subscribes=("twin/*/b0",))  # type: ignore[arg-type]
+    rt = NodeRuntime(s, "viz", "b0", bytes, subscribes=("twin/*/b0",), advanced=False)  # type: ignore[arg-type]
     with pytest.raises(RuntimeError, match="cannot declare token"), rt:
         pass
     assert s.log == ["declare subscriber twin/*/b0", "undeclare subscriber twin/*/b0"]

@@ -95,7 +95,8 @@ def test_twin_up_stops_cleanly_on_sigterm(tmp_path):
     assert "| health s0 " in final_line(out)  # the monitor was up and stopped in order
     for series in ("truth", "pred"):
         assert len(rrd_rows(tmp_path / "up.rrd", f"rollers/r08/{series}")) == blocks * BLOCK
-    assert f"answered {blocks}, recorded {blocks}, paired {blocks}, missed 0, unpaired 0, pending 0" in out
+    assert f"answered {blocks}, recorded {blocks}, paired {blocks} ({blocks} distinct), lost 0, missed 0, " \
+           "unpaired 0, pending 0" in out
     assert "twin up: restarts: none" in out and f"twin up: recording segments: {tmp_path / 'up.rrd'}" in out
 
 
@@ -105,7 +106,8 @@ def test_twin_up_end_to_end(tmp_path):
     rrd = tmp_path / "up.rrd"
     blocks = round(DURATION * RATE / BLOCK)
     assert "recorded" in out and f"recorded {blocks:>6d} missed 0" in out
-    assert f"blocks: published {blocks}, answered {blocks}, recorded {blocks}, paired {blocks}, missed 0" in out
+    assert f"blocks: published {blocks}, answered {blocks}, recorded {blocks}, paired {blocks} ({blocks} distinct), " \
+           "lost 0, missed 0" in out
     assert "at 3000 rpm" in out and " 3000 rpm lag" in out  # the demo turns, and the summary lines say so
     assert [m.seq for m in received] == list(range(blocks))
     assert {m.model for m in received} == {received[0].model} and received[0].model.startswith("gnn-")

@@ -50,7 +50,7 @@ def _run(args: argparse.Namespace) -> int:
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
                             spawn=args.spawn, segment_s=args.segment or None, first_segment=args.first_segment)
         RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period,
-                     sample_period=node_cli.sample_period(args), auth=keys).run(stop)
+                     sample_period=node_cli.sample_period(args), auth=keys, cache_blocks=args.cache_blocks).run(stop)
     return 0
 
 

@@ -25,8 +25,9 @@ class RecorderNode:
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, recorder: Recorder,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
                  max_block: int = wire.NODE_MAX_BLOCK, sample_period: float | None = None,
-                 auth: Authenticator | None = None):
+                 auth: Authenticator | None = None, cache_blocks: int = defaults.CACHE_BLOCKS):
         self.session, self.cfg, self.recorder, self.bearing_id = session, cfg, recorder, bearing_id
+        self.cache_blocks = cache_blocks  # blocks a (re)started recorder fetches from the publishers' caches
         self.auth = auth or Authenticator()  # every message must carry the run's HMAC (no-op without a key)
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
@@ -81,7 +82,8 @@ class RecorderNode:
         """Record until ``stop`` is set, then flush and close the recording."""
         bid = self.bearing_id
         try:
-            with NodeRuntime(self.session, "viz", bid, self._info, subscribes=(wire.data_selector(bid),)) as rt:
+            with NodeRuntime(self.session, "viz", bid, self._info, subscribes=(wire.data_selector(bid),),
+                             cache_blocks=self.cache_blocks) as rt:
                 inbox = rt.inbox(wire.data_selector(bid))
                 log.info("recording %s to %s", wire.data_selector(bid), self.recorder.path)
                 stats_tick = Ticker(self.stats_period)

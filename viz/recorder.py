@@ -46,7 +46,7 @@ from twin.physics.contact import LOADED_FRACTION
 from twin.physics.paper import DEFAULT_LOAD
 from twin.service import wire
 from twin.service.segments import segment_path
-from twin.service.stream import Rejects, SeqTracker
+from twin.service.stream import Rejects, SeqRanges, SeqTracker
 
 log = logging.getLogger("twin.viz")
 TIMELINE = "sim_time"
@@ -259,6 +259,8 @@ class Recorder:
         self.seq_rejects = Rejects(log)  # counts per reason, logs the first few, then every 1000th
         self.unpaired = 0
         self.paired = 0
+        #: the seqs paired, per stream id (what ``twin up`` checks against what was published)
+        self.paired_seqs: dict[str, SeqRanges] = {}
         self.drawings = 0
         self.documents: Counter[str] = Counter()  # health and alerts documents logged
         self._findings_text: str | None = None
@@ -511,6 +513,7 @@ class Recorder:
         for d in pend.values():
             del d[key]
         self.paired += 1
+        self.paired_seqs.setdefault(key[0], SeqRanges()).add(key[1])
         self._errors(truth["roller_loads"], loads["roller_loads"], t)
         self._series("residual/inner", t, truth["ir_force"] - rings["ir_force"])
         self._series("residual/outer", t, truth["or_force"] - rings["or_force"])
@@ -612,6 +615,7 @@ class Recorder:
                 "duplicates": self.duplicates, "seq_rejected": dict(self.seq_rejects.counts),
                 "restarts": self.trackers["state"].restarts, "streams": len(self._epochs),
                 "drawings": self.drawings, "documents": dict(self.documents), "segments": list(self.segments),
+                "paired_seqs": {s: r.ranges for s, r in self.paired_seqs.items()},
                 "error_median_loaded_pct": self.last_error_pct, "path": str(self.path) if self.path else None}
 
     def close(self) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import math
 import os
 import shutil
 import signal
@@ -94,6 +95,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="log level of the nodes (default warning)")
     p.add_argument("--segment", type=nonneg_float, default=defaults.SEGMENT_S, metavar="S",
                    help=f"recording segment length in s of stream (default {defaults.SEGMENT_S:g}; 0 = one file)")
+    p.add_argument("--cache", type=positive_float, default=defaults.CACHE_S, metavar="S",
+                   help=f"s of stream every publisher keeps for a restarted node to recover (default "
+                        f"{defaults.CACHE_S:g})")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     sim_actions = add_simulator_args(p)
@@ -103,9 +107,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run, bearing_actions=add_bearing_args(p), simulator_actions=sim_actions)
 
 
+def cache_blocks(args: argparse.Namespace) -> int:
+    """Messages each publisher caches: --cache s of the stream (at least one)."""
+    return max(1, math.ceil(args.cache * args.sample_rate / args.block))
+
+
 def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
     return [sys.executable, "-m", module, "--connect", endpoint, "--bearing-id", args.bearing_id,
-            "--log-level", args.log_level, *forwarded(args, args.bearing_actions), *extra]
+            "--log-level", args.log_level, "--cache-blocks", str(cache_blocks(args)),
+            *forwarded(args, args.bearing_actions), *extra]
 
 
 def sim_args(args: argparse.Namespace) -> list[str]:
@@ -244,6 +254,10 @@ class Twin:
 
             i = cmd.index("--first-segment")
             cmd[i + 1] = str(next_free_segment(self.args.record, int(cmd[i + 1])))
+        if name == "infer":  # resume after the last block the dead process answered (the cache has the rest)
+            done = next((st for st in reversed(self.previous["infer"]) if st.get("stream")), None)
+            if done is not None and done.get("last_seq") is not None:
+                cmd = [*cmd, "--resume", f"{done['stream']}:{done['last_seq']}"]
         return cmd
 
     def wait_ready(self, names: set[str], stop: Any) -> None:
@@ -309,9 +323,13 @@ class Twin:
         shutil.rmtree(self._key_dir, ignore_errors=True)
         return codes
 
-    def totals(self, final: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    def totals(self, final: dict[str, dict[str, Any]], expected: int | None = None) -> dict[str, Any]:
         """The run's block accounting over every process of each node: published, answered, recorded (state),
-        paired, missed, unpaired and pending at the end, and rejects per node and reason."""
+        paired, missed, unpaired and pending at the end, rejects per node and reason, and ``lost``: the blocks
+        published (per stream id; ``expected`` for a simulator that ran its --duration once) that no recorder
+        process paired."""
+        from twin.service.stream import SeqRanges
+
         def runs(name: str) -> list[dict[str, Any]]:
             cur = final.get(name, {}).get("stats") or self.last.get(name)
             return [*self.previous[name], *([cur] if cur else [])]
@@ -326,7 +344,20 @@ class Twin:
                 c.update((st or {}).get("rejected", {}))
                 c.update({f"sequence:{k}": v for k, v in (st or {}).get("seq_rejected", {}).items()})
             rejects[name] = dict(c)
-        return {"published": total("sim", lambda s: s.get("blocks", 0)),
+        published: Counter[str] = Counter()
+        for st in runs("sim"):
+            if st and st.get("stream"):
+                published[st["stream"]] = max(published[st["stream"]], int(st.get("blocks", 0)))
+        if expected is not None and len(published) == 1 and "sim" in self.finished and not self.restarts["sim"]:
+            (only,) = published  # the last blocks went out after the simulator's last info reply
+            published[only] = max(published[only], expected)
+        paired: dict[str, SeqRanges] = {}
+        for st in runs("viz"):
+            for stream, ranges in (st or {}).get("paired_seqs", {}).items():
+                paired.setdefault(stream, SeqRanges()).update(SeqRanges(ranges))
+        lost = sum(max(0, n - len(paired.get(s, SeqRanges()))) for s, n in published.items())
+        return {"published": sum(published.values()), "lost": lost,
+                "paired_distinct": sum(len(r) for r in paired.values()), "published_by_stream": dict(published),
                 "answered": total("infer", lambda s: s.get("blocks", 0)),
                 "recorded": total("viz", lambda s: s.get("blocks", {}).get("state", 0)),
                 "paired": total("viz", lambda s: s.get("paired", 0)),
@@ -339,9 +370,7 @@ class Twin:
 
 def _report(twin: Twin, final: dict[str, dict[str, Any]], expected: int | None) -> list[str]:
     """The closing summary lines: which node said what, rejects per node and reason, restarts, blocks."""
-    t = twin.totals(final)
-    if expected is not None and "sim" in twin.finished and not twin.restarts["sim"]:
-        t["published"] = max(t["published"], expected)  # the simulator's last second, after its last info reply
+    t = twin.totals(final, expected)
     rej = "; ".join(f"{n} " + (", ".join(f"{k} {v}" for k, v in sorted(r.items())) or "none")
                     for n, r in t["rejects"].items() if n in twin.procs)
     sup = twin.supervision()
@@ -349,7 +378,8 @@ def _report(twin: Twin, final: dict[str, dict[str, Any]], expected: int | None) 
     exits = "; ".join(f"{e['node']} status {e['status']} at {e['at_s']:.1f} s ({e['action']})" for e in sup["exits"])
     lines = [f"twin up: final: {_fmt(final)}",
              f"twin up: blocks: published {t['published']}, answered {t['answered']}, recorded {t['recorded']}, "
-             f"paired {t['paired']}, missed {t['missed']}, unpaired {t['unpaired']}, pending {t['pending']}",
+             f"paired {t['paired']} ({t['paired_distinct']} distinct), lost {t['lost']}, missed {t['missed']}, "
+             f"unpaired {t['unpaired']}, pending {t['pending']}",
              f"twin up: rejected: {rej}",
              f"twin up: restarts: {restarts}" + (f" ({exits})" if exits else ""),
              f"twin up: recording segments: {', '.join(sup['segments']) or '-'}"]
@@ -403,19 +433,16 @@ def run(args: argparse.Namespace) -> int:
     for line in _report(twin, final, expected):
         print(line)
     print(f"twin up: recording written to {args.record}" + (" (and its segments above)" if args.segment else ""))
-    t = twin.totals(final)
+    t = twin.totals(final, expected)
     problems = []
     if error:
         problems.append(error)
     failed = {k: c for k, c in codes.items() if c not in (0, None, -signal.SIGTERM)}
     if failed:
         problems.append(f"node(s) exited with status {failed}")
-    lost = t["missed"] + t["unpaired"] + t["pending"]
-    published = t["published"] if expected is None or twin.restarts["sim"] else max(t["published"], expected)
-    if lost or (published and t["paired"] < published):
-        problems.append(f"blocks lost for good: {max(lost, published - t['paired'])} (published {published}, "
-                        f"paired {t['paired']}, missed {t['missed']}, unpaired {t['unpaired']}, "
-                        f"pending {t['pending']})")
+    if t["lost"]:
+        problems.append(f"blocks lost for good: {t['lost']} of {t['published']} published were never paired "
+                        f"(recorded and answered)")
     if problems:
         print(f"twin up: error: {'; '.join(problems)}", file=sys.stderr)
         return 1

@@ -29,6 +29,12 @@ STATS_PERIOD = 5.0
 WAIT_SUBSCRIBERS = 10.0
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
+#: s of stream each publisher keeps in its Zenoh cache, so a restarted subscriber recovers what it missed (blocks
+#: of the default stream: CACHE_S * SAMPLE_RATE / BLOCK)
+CACHE_S = 10.0
+CACHE_BLOCKS = round(CACHE_S * SAMPLE_RATE / BLOCK)
+#: s between the advanced publishers' heartbeats (how soon a subscriber notices a sample it missed)
+HEARTBEAT_S = 0.5
 #: s of stream per recording segment (a SIGKILLed recorder loses at most the open segment's unflushed tail)
 SEGMENT_S = 60.0
 #: model the inference node serves

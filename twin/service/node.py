@@ -23,7 +23,7 @@ from types import TracebackType
 import zenoh
 
 from twin.errors import TwinError
-from twin.service import wire, zenoh_io
+from twin.service import defaults, wire, zenoh_io
 from twin.service.auth import Authenticator
 
 
@@ -31,8 +31,14 @@ class SignedPublisher:
     """A Zenoh publisher whose every put carries the payload's HMAC attachment (:mod:`twin.service.auth`; none
     without a key); everything else is the wrapped publisher's."""
 
-    def __init__(self, publisher: zenoh.Publisher, key_expr: str, auth: Authenticator):
-        self._pub, self._key_expr, self._auth = publisher, key_expr, auth
+    def __init__(self, publisher: object, key_expr: str, auth: Authenticator, probe: zenoh.Publisher | None = None):
+        self._pub, self._key_expr, self._auth, self._probe = publisher, key_expr, auth, probe
+
+    @property
+    def matching_status(self) -> object:
+        """Whether subscribers match the key (from a plain publisher beside an advanced one, which has no such
+        status)."""
+        return (self._probe or self._pub).matching_status
 
     def put(self, payload: bytes) -> None:
         """Publish ``payload`` with its attachment."""
@@ -46,8 +52,12 @@ class NodeRuntime:
     """Context manager holding a node's Zenoh declarations (streams, liveliness token, info queryable)."""
 
     def __init__(self, session: zenoh.Session, node: str, bearing_id: str, info: Callable[[], bytes], *,
-                 publishes: Iterable[str] = (), subscribes: Iterable[str] = (), auth: Authenticator | None = None):
+                 publishes: Iterable[str] = (), subscribes: Iterable[str] = (), auth: Authenticator | None = None,
+                 cache_blocks: int = defaults.CACHE_BLOCKS, advanced: bool = True):
         self.session, self.node, self.bearing_id = session, node, bearing_id
+        #: samples each publisher caches; ``advanced``: zenoh.ext publishers (cache) and subscribers (history,
+        #: recovery, miss detection), else plain ones
+        self.cache_blocks, self.advanced = int(cache_blocks), advanced
         self.auth = auth or Authenticator()
         self.liveliness_key = wire.liveliness_key(node, bearing_id)  # checks node and id before any declaration
         self._info = info
@@ -68,14 +78,20 @@ class NodeRuntime:
             stack.callback(self._inboxes.clear)  # registered first, so they run last: no lookups once closed
             stack.callback(self._publishers.clear)
             for key_expr in self._subscribes:
-                inbox = zenoh_io.Inbox(self.session, key_expr)
+                inbox = zenoh_io.Inbox(self.session, key_expr, history=self.cache_blocks if self.advanced else None)
                 stack.callback(inbox.close)
                 self._inboxes[key_expr] = inbox
             for kind in self._publishes:
                 key_expr = wire.key(kind, self.bearing_id)
-                pub = zenoh_io.reliable_publisher(self.session, key_expr)
-                stack.callback(pub.undeclare)
-                self._publishers[kind] = SignedPublisher(pub, key_expr, self.auth)
+                if self.advanced:
+                    pub = zenoh_io.advanced_publisher(self.session, key_expr, self.cache_blocks)
+                    stack.callback(pub.undeclare)
+                    probe = self.session.declare_publisher(key_expr)  # never puts: says whether subscribers match
+                    stack.callback(probe.undeclare)
+                else:
+                    pub = probe = zenoh_io.reliable_publisher(self.session, key_expr)
+                    stack.callback(pub.undeclare)
+                self._publishers[kind] = SignedPublisher(pub, key_expr, self.auth, probe)
             token = self.session.liveliness().declare_token(self.liveliness_key)
             stack.callback(token.undeclare)
             queryable = zenoh_io.serve_info(self.session, self.bearing_id, self._info)

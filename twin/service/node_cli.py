@@ -70,6 +70,10 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
                    help=f"the run's stream key (hex, a 0600 file): sign what the node publishes and reject messages "
                         f"without its HMAC as unauthenticated (default: ${auth.KEY_FILE_ENV}, else ${auth.KEY_ENV}, "
                         f"else none: nothing is signed or checked; twin up hands its nodes one)")
+    p.add_argument("--cache-blocks", type=positive_int, default=defaults.CACHE_BLOCKS, metavar="N",
+                   help=f"messages each publisher keeps for subscribers that recover them after a restart, and the "
+                        f"most a subscription fetches on start (default {defaults.CACHE_BLOCKS}: "
+                        f"{defaults.CACHE_S:g} s of the default stream)")
     zenoh_io.add_zenoh_args(p)
     add_bearing_args(p)
     return p

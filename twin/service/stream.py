@@ -120,3 +120,36 @@ class Rejects:
     def total(self) -> int:
         """Rejects counted over all reasons."""
         return sum(self.counts.values())
+
+
+class SeqRanges:
+    """A set of seqs kept as sorted, disjoint, inclusive ranges ``[first, last]`` (blocks seen of one stream)."""
+
+    def __init__(self, ranges: list[list[int]] | None = None) -> None:
+        self.ranges: list[list[int]] = []
+        for a, b in ranges or []:
+            self._fill(int(a), int(b))
+
+    def _fill(self, a: int, b: int) -> None:
+        keep = [r for r in self.ranges if r[1] < a - 1 or r[0] > b + 1]
+        merged = [r for r in self.ranges if not (r[1] < a - 1 or r[0] > b + 1)]
+        lo = min([a, *(r[0] for r in merged)])
+        hi = max([b, *(r[1] for r in merged)])
+        self.ranges = sorted([*keep, [lo, hi]])
+
+    def add(self, seq: int) -> None:
+        """Add one seq (in order, the common case, in O(1))."""
+        if self.ranges and self.ranges[-1][1] + 1 == seq:
+            self.ranges[-1][1] = seq
+        elif not self.ranges or seq > self.ranges[-1][1]:
+            self.ranges.append([seq, seq])
+        else:
+            self._fill(seq, seq)
+
+    def update(self, other: SeqRanges) -> None:
+        """Add every seq of ``other``."""
+        for a, b in other.ranges:
+            self._fill(a, b)
+
+    def __len__(self) -> int:
+        return sum(b - a + 1 for a, b in self.ranges)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+import zenoh.ext as zext
 
 from twin.errors import TwinError
 from twin.service import defaults, wire
@@ -131,16 +132,44 @@ def reliable_publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+def advanced_publisher(session: zenoh.Session, key_expr: str, cache_blocks: int = defaults.CACHE_BLOCKS) -> Any:
+    """A reliable BLOCK JSON publisher (zenoh.ext.AdvancedPublisher) keeping its last ``cache_blocks`` samples for
+    subscribers that recover (history on start, gaps seen by sequence number or heartbeat), announced by
+    liveliness so late subscribers find it."""
+    return zext.declare_advanced_publisher(
+        session, key_expr, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE, cache=zext.CacheConfig(max_samples=max(1, int(cache_blocks))),
+        sample_miss_detection=zext.MissDetectionConfig(heartbeat=defaults.HEARTBEAT_S), publisher_detection=True)
+
+
 class Inbox:
     """A subscription drained by polling, so a node's loop can also watch its stop flag.
 
     The FIFO channel blocks Zenoh's receive side when full, which propagates back-pressure to
-    BLOCK publishers instead of dropping samples.
+    BLOCK publishers instead of dropping samples. With ``history`` it is a zenoh.ext.AdvancedSubscriber: on start it
+    fetches what the (advanced) publishers still cache, up to ``history`` samples per key (what a restarted node
+    missed), and recovers samples lost in between from their caches (heartbeats and sequence numbers); samples
+    lost for good are counted in :attr:`missed`.
     """
 
-    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, idle_sleep: float = 0.0005):
-        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, idle_sleep: float = 0.0005,
+                 history: int | None = None):
+        self.missed = 0
+        self._miss: Any = None
+        if history is None:
+            self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        else:
+            self._sub = zext.declare_advanced_subscriber(
+                session, key_expr, zenoh.handlers.FifoChannel(capacity),
+                history=zext.HistoryConfig(detect_late_publishers=True, max_samples=max(1, int(history))),
+                recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
+            self._miss = self._sub.sample_miss_listener(self._on_miss)
         self._idle = idle_sleep
+
+    def _on_miss(self, miss: Any) -> None:
+        self.missed += int(miss.nb)
+        log.warning("%d sample(s) on %s lost for good (no longer in the publisher's cache)", miss.nb,
+                    self._sub.key_expr)
 
     def get(self, timeout: float) -> zenoh.Sample | None:
         """Next sample, or None after ``timeout`` seconds without one."""
@@ -152,7 +181,9 @@ class Inbox:
             time.sleep(self._idle)
 
     def close(self) -> None:
-        """Undeclare the subscription."""
+        """Undeclare the subscription (and its miss listener)."""
+        if self._miss is not None:
+            self._miss.undeclare()
         self._sub.undeclare()
 
 
