@@ -15,8 +15,9 @@ from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.physics.sensors import DEFAULT_METHOD, Measurements
 from twin.service import defaults, wire
+from twin.service.auth import Authenticator, attachment_of
 from twin.service.node import NodeRuntime, Ticker
-from twin.service.stream import RESTART_SILENCE_S, SEQ_WINDOW, Rejects, SeqTracker
+from twin.service.stream import SEQ_WINDOW, Rejects, SeqTracker
 
 if TYPE_CHECKING:
     from twin.physics.state_estimation import EstimatorSettings, StateEstimator
@@ -56,10 +57,19 @@ class InferNode:
 
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
-                 max_block: int = wire.NODE_MAX_BLOCK, restart_silence: float = RESTART_SILENCE_S,
-                 seq_window: int = SEQ_WINDOW, sample_period: float | None = None,
+                 max_block: int = wire.NODE_MAX_BLOCK, seq_window: int = SEQ_WINDOW,
+                 sample_period: float | None = None, auth: Authenticator | None = None,
+                 cache_blocks: int = defaults.CACHE_BLOCKS, resume: tuple[str, int] | None = None,
                  estimator_settings: EstimatorSettings | None = None, method: str = DEFAULT_METHOD):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
+        #: the run's key: state blocks must carry its HMAC, predictions are signed with it (no-op without one)
+        self.auth = auth or Authenticator()
+        self._state_key = wire.key("state", bearing_id)
+        self.cache_blocks = cache_blocks
+        #: (stream id, seq): the last block an earlier process of this node answered; the blocks up to it that the
+        #: publisher's cache delivers again are skipped (counted in ``skipped``), so a restart resumes at the next one
+        self.resume = resume
+        self.skipped = 0
         self.stats_period = stats_period
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
@@ -70,7 +80,7 @@ class InferNode:
         #: the stream's state estimator (made at its first block, at that block's dt)
         self.state_estimator: StateEstimator | None = None
         self.rejects = Rejects(log)
-        self.seq = SeqTracker(window=seq_window, restart_silence=restart_silence)
+        self.seq = SeqTracker(window=seq_window)
         self.blocks = 0
         self.samples = 0
         self.predict_s = 0.0  # time inside the model
@@ -88,40 +98,44 @@ class InferNode:
                     "lag_p50_s": float(np.percentile(lat, 50)), "lag_p99_s": float(np.percentile(lat, 99)),
                     "lag_last_s": float(lat[-1]), "rejected": dict(self.rejects.counts),
                     "rejected_total": self.rejects.total, "missed_blocks": self.seq.missed,
-                    "restarts": self.seq.restarts, "uptime_s": time.time() - self.started}
+                    "restarts": self.seq.restarts, "stream": self.seq.stream,
+                    "authenticated": self.auth.enabled,
+                    "skipped": self.skipped, "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
         return wire.info_payload("infer", self.bearing_id, self.cfg, self.est.card, self.stats())
 
     # -- processing -----------------------------------------------------------------
-    def handle(self, payload: bytes) -> tuple[bytes, bytes] | None:
-        """Encoded (roller_loads, ring_forces) answering one state payload, or None if rejected (any unexpected
-        exception is counted as ``internal_error`` and survived)."""
+    def handle(self, payload: bytes, attachment: bytes | None = None) -> tuple[bytes, bytes] | None:
+        """Encoded (roller_loads, ring_forces) answering one state payload (``attachment``: its HMAC, checked when
+        the node holds a key), or None if rejected (any unexpected exception is counted as ``internal_error`` and
+        survived)."""
         try:
-            return self._handle(payload)
+            return self._handle(payload, attachment)
         except Exception as exc:  # noqa: BLE001  # no message may stop the node
             self.rejects.internal(exc, "the state handler")
             return None
 
-    def _handle(self, payload: bytes) -> tuple[bytes, bytes] | None:
+    def _handle(self, payload: bytes, attachment: bytes | None) -> tuple[bytes, bytes] | None:
         try:
+            self.auth.check(self._state_key, payload, attachment)  # before parsing: forged blocks cost no decoding
             # the roller count, the sample period, the block limit and roller angles = the configuration's turned
             # by the cage angle, checked here; seq and t0 against the stream's history by the tracker
             state = wire.decode(payload, kind="state", n_rollers=self.cfg.n_rollers, bearing_id=self.bearing_id,
                                 dt=self.sample_period, max_n=self.max_block)
-            restarts, suspect = self.seq.restarts, self.seq.suspect_restarts
+            if self.resume is not None and state.stream == self.resume[0] and self.seq.stream is None:
+                if state.seq <= self.resume[1]:
+                    with self._lock:
+                        self.skipped += 1  # answered by the process before this one
+                    return None
+            if self.seq.is_new(state.stream):
+                self.new_stream(state.stream)
             gap = self.seq.accept_message(state)
-            if self.seq.suspect_restarts != suspect:
-                self.rejects.add("suspect_restart", f"seq {state.seq} continues the stream: the restart before it "
-                                                    "was forged and is taken back")
         except wire.WireError as exc:
             self.rejects.add(exc.reason, str(exc))
             return None
         if gap:
             log.warning("%d state block(s) missing before seq %d", gap, state.seq)
-        if self.seq.restarts > restarts:
-            log.warning("state stream restarted (seq back to 0)")
-            self.reset_stream()
         t = time.perf_counter()
         try:
             se = self._stream_estimator(state.dt)
@@ -144,7 +158,7 @@ class InferNode:
         return out
 
     def reset_stream(self) -> None:
-        """Forget the stream's estimator state (a new stream: today a seq back to 0, see SeqTracker.restarts)."""
+        """Forget the stream's estimator state (called by :meth:`new_stream` for a new stream id)."""
         if self.state_estimator is not None:
             self.state_estimator.reset()
 
@@ -156,6 +170,13 @@ class InferNode:
         if se is None or se.cfg.sample_period != dt:
             se = self.state_estimator = StateEstimator(self.cfg.replace(sample_period=dt), self.estimator_settings)
         return se
+
+    def new_stream(self, stream: str) -> None:
+        """Start serving stream id ``stream`` (the simulator's run): every per-stream state is reset here."""
+        if self.seq.stream is not None:
+            log.warning("state stream restarted: stream id %s after %s", stream, self.seq.stream)
+        self.seq.reset(stream)
+        self.reset_stream()
 
     def warm_up(self, n: int = 64) -> None:
         """One throw-away prediction (at the stationary roller angles), so the first live block does not pay for
@@ -177,7 +198,8 @@ class InferNode:
         bid = self.bearing_id
         self.warm_up()
         with NodeRuntime(self.session, "infer", bid, self._info, subscribes=(wire.key("state", bid),),
-                         publishes=("roller_loads", "ring_forces")) as rt:
+                         publishes=("roller_loads", "ring_forces"), auth=self.auth,
+                         cache_blocks=self.cache_blocks) as rt:
             inbox = rt.inbox(wire.key("state", bid))
             pub_loads, pub_rings = rt.publisher("roller_loads"), rt.publisher("ring_forces")
             log.info("serving model %s for Z = %d on %s", self.est.model_id, self.cfg.n_rollers,
@@ -186,7 +208,7 @@ class InferNode:
             while not stop.is_set():
                 sample = inbox.get(timeout=0.1)
                 if sample is not None:
-                    out = self.handle(sample.payload.to_bytes())
+                    out = self.handle(sample.payload.to_bytes(), attachment_of(sample))
                     if out is not None:
                         pub_loads.put(out[0])
                         pub_rings.put(out[1])

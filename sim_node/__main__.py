@@ -28,9 +28,10 @@ def _run(args: argparse.Namespace) -> int:
                            speed=args.speed, block=args.block, duration=args.duration,
                            stats_period=args.stats_period, wait_subscribers=args.wait_subscribers,
                            sensors=node_cli.sensor_from_args(args))
+    keys = node_cli.node_auth(args, "twin-sim")
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        SimNode(session, cfg, settings).run(stop)
+        SimNode(session, cfg, settings, auth=keys, cache_blocks=args.cache_blocks).run(stop)
     return 0
 
 

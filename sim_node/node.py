@@ -20,6 +20,7 @@ from twin.physics.profiles import PROFILES, LoadProfile, shaft_speeds
 from twin.physics.sensors import SensorSpec, measure, true_channels
 from twin.physics.simulator import Simulator, check_dent_resolution
 from twin.service import defaults, wire
+from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, Ticker
 
 log = logging.getLogger("twin.sim")
@@ -93,14 +94,19 @@ class SimNode:
     refused here (StabilityError), before anything is published.
     """
 
-    def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: SimSettings):
+    def __init__(self, session: zenoh.Session, cfg: BearingConfig, settings: SimSettings,
+                 auth: Authenticator | None = None, cache_blocks: int = defaults.CACHE_BLOCKS):
         self.session, self.cfg, self.s = session, cfg, settings
+        self.cache_blocks = cache_blocks  # blocks of state and truth kept for subscribers that recover them
+        self.auth = auth or Authenticator()  # signs every state and truth block (no-op without a key)
         self.profile = settings.load_profile(cfg)
         check_dent_resolution(cfg, settings.shaft_speed)
         self.sim = Simulator(cfg, max_load=self.profile.max_load())
         self.shaft_speed = 0.0  # rad/s of the last published sample
         Simulator(cfg).advance(np.zeros((1, 2)))  # JIT / cache load now, not inside the paced loop
         self.seq = 0
+        #: this run's random stream id, carried by every state and truth block (a restart is a new one)
+        self.stream = wire.new_stream_id()
         self.lag = 0.0  # s of simulated time the stream is behind wall clock x speed
         self.started = time.time()
         self._lock = threading.Lock()
@@ -112,7 +118,8 @@ class SimNode:
             return {"blocks": self.seq, "samples": self.seq * self.s.block, "sim_time": self.seq * self.s.block *
                     self.cfg.sample_period, "lag_s": self.lag, "speed": self.s.speed, "block": self.s.block,
                     "sample_rate": 1.0 / self.cfg.sample_period, "profile": self.s.profile,
-                    "rpm": self.shaft_speed / RPM, "target_rpm": self.s.shaft_speed / RPM,
+                    "rpm": self.shaft_speed / RPM, "target_rpm": self.s.shaft_speed / RPM, "stream": self.stream,
+                    "authenticated": self.auth.enabled,
                     "uptime_s": time.time() - self.started}
 
     def _info(self) -> bytes:
@@ -133,15 +140,17 @@ class SimNode:
     def run(self, stop: threading.Event) -> int:
         """Publish until ``stop`` is set or ``duration`` is reached; returns the blocks published."""
         bid, n = self.s.bearing_id, self.s.block
-        with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth")) as rt:
+        with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth"), auth=self.auth,
+                         cache_blocks=self.cache_blocks) as rt:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)
             ss = self.s.sensors
             log.info("sensors: probes %g m, accelerometers %g m/s^2, load cell %g N (seed %d)", ss.noise_pos,
                      ss.noise_acc, ss.noise_force, ss.seed)
-            log.info("publishing %s blocks of %d samples at %.6g Hz (%s, F0 = %g N, %g rpm%s, speed %g)",
-                     "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.s.profile,
+            log.info("publishing %s blocks of %d samples at %.6g Hz on stream %s (%s, F0 = %g N, %g rpm%s, speed %g)",
+                     "endless" if total is None else total, n, 1 / self.cfg.sample_period, self.stream,
+                     self.s.profile,
                      self.s.load, self.s.shaft_speed / RPM,
                      f" after a {self.s.run_up_s:g} s run-up" if self.s.run_up_s > 0 else "", self.s.speed)
             t_start = time.monotonic()
@@ -158,7 +167,7 @@ class SimNode:
                 now = time.time()
                 meas = measure(self.s.sensors, true_channels(self.cfg, block.ir_pos, block.or_pos, block.ir_force,
                                                              block.or_force, block.f_ext), start=first)
-                state = wire.state_message(bid, self.seq, self.cfg, block, meas, sent=now)
+                state = wire.state_message(bid, self.seq, self.cfg, block, meas, sent=now, stream=self.stream)
                 pub_state.put(wire.encode(state))
                 pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
                 with self._lock:

@@ -90,6 +90,7 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
                                        sensors=EXACT_SENSORS)
                 assert SimNode(s_sim, cfg, settings).run(stop) == n_blocks
                 assert wait_for(lambda want=run * n_blocks: mon.stats()["paired"] == want)
+            assert wait_for(lambda: mon.stats()["published"]["health"] == 8)  # the last one is put after pairing
             info = zenoh_io.query_info(s_cli, "b0")["monitor"]
             got = []
             while (smp := inbox.get(timeout=0.2)) is not None:
@@ -144,7 +145,7 @@ def test_monitor_node_counts_and_survives_bad_input():
             assert wait_for(lambda: all(p.matching_status.matching for p in pubs.values()))
             state = orjson.loads(wire.encode(good[0]))
             pubs["state"].put(b"{not json")
-            pubs["truth"].put(orjson.dumps({**state, "schema": "twin.state.v3"}))  # a state on the truth key
+            pubs["truth"].put(orjson.dumps({**state, "schema": wire.schema_id("state")}))  # a state on the truth key
             pubs["state"].put(orjson.dumps({**state, "schema": "twin.state.v1"}))
             pubs["state"].put(orjson.dumps({**state, "bearing_id": "b1"}))
             pubs["state"].put(orjson.dumps({**state, "shaft_speed": [-1.0] * BLOCK}))
@@ -228,7 +229,7 @@ def documents() -> dict[str, dict]:
 @pytest.mark.parametrize("kind", wire.MONITOR_KINDS)
 def test_documents_round_trip_and_match_their_schema_files(documents, kind):
     doc = documents[kind]
-    assert doc["schema"] == f"twin.{kind}.v3"
+    assert doc["schema"] == f"twin.{kind}.v{wire.VERSION}"
     schema_validator(kind).validate(doc)
     again = wire.decode_document(wire.encode_document(kind, {k: v for k, v in doc.items() if k != "schema"}),
                                  kind=kind, bearing_id="b0")
@@ -246,7 +247,7 @@ def test_documents_round_trip_and_match_their_schema_files(documents, kind):
     ("health", {"bearing_id": "b1"}, "wrong_bearing"),
     ("health", {"schema": "twin.health.v1"}, "unknown_schema"),
     ("alerts", {"schema": "twin.alerts.v4"}, "unknown_schema"),
-    ("alerts", {"schema": "twin.health.v3"}, "unknown_schema"),  # a health document on the alerts key
+    ("alerts", {"schema": f"twin.health.v{wire.VERSION}"}, "unknown_schema"),  # a health document on the alerts key
     ("alerts", {"event": "boom"}, "bad_field"),
     ("alerts", {"kind": "cage"}, "bad_field"),
     ("alerts", {"active": 1}, "bad_field"),

@@ -85,14 +85,22 @@ def run_twin_up(tmp_path, stop_after_blocks: int | None, truth: list[wire.Messag
     return out, received
 
 
+def final_line(out: str) -> str:
+    """The summary's ``twin up: final:`` line."""
+    return next(line for line in out.splitlines() if line.startswith("twin up: final:"))
+
+
 def test_twin_up_stops_cleanly_on_sigterm(tmp_path):
     out, received = run_twin_up(tmp_path, stop_after_blocks=10)
     blocks = len(received)
     assert blocks >= 10 and [m.seq for m in received] == list(range(blocks))
-    assert f"recorded {blocks:>6d} missed 0" in out.splitlines()[-2]  # the final summary
-    assert "| health s0 " in out.splitlines()[-2]  # the monitor was up and stopped in order
+    assert f"recorded {blocks:>6d} missed 0" in final_line(out)  # the final summary
+    assert "| health s0 " in final_line(out)  # the monitor was up and stopped in order
     for series in ("truth", "pred"):
         assert len(rrd_rows(tmp_path / "up.rrd", f"rollers/r08/{series}")) == blocks * BLOCK
+    assert f"answered {blocks}, recorded {blocks}, paired {blocks} ({blocks} distinct), lost 0, missed 0, " \
+           "unpaired 0, pending 0" in out
+    assert "twin up: restarts: none" in out and f"twin up: recording segments: {tmp_path / 'up.rrd'}" in out
 
 
 def test_twin_up_end_to_end(tmp_path):
@@ -101,6 +109,8 @@ def test_twin_up_end_to_end(tmp_path):
     rrd = tmp_path / "up.rrd"
     blocks = round(DURATION * RATE / BLOCK)
     assert "recorded" in out and f"recorded {blocks:>6d} missed 0" in out
+    assert f"blocks: published {blocks}, answered {blocks}, recorded {blocks}, paired {blocks} ({blocks} distinct), " \
+           "lost 0, missed 0" in out
     assert "at 3000 rpm" in out and " 3000 rpm lag" in out  # the demo turns, and the summary lines say so
     assert [m.seq for m in received] == list(range(blocks))
     assert {m.model for m in received} == {received[0].model} and received[0].model.startswith("gnn-")
@@ -129,7 +139,7 @@ def test_twin_up_end_to_end(tmp_path):
     # (from the noisy readings: within 1 % of the exact stream's 6.83 and 3.42)
     s0_lines = [float(v) for v in re.findall(r"health s0 ([0-9.]+) findings: none", out)]
     assert s0_lines and max(s0_lines) == pytest.approx(6.83, rel=0.01)
-    last = re.search(r"health s0 ([0-9.]+) findings: none", out.splitlines()[-2])
+    last = re.search(r"health s0 ([0-9.]+) findings: none", final_line(out))
     assert last and float(last.group(1)) == pytest.approx(3.42, rel=0.01)
     t_h, s0 = scalars(rrd, "health/s0")
     assert len(t_h) >= 2 and np.allclose(np.diff(t_h), 1.0)

@@ -72,16 +72,16 @@ def test_schemas_command_check_and_regenerate(tmp_path):
         (tmp_path / name).write_text(text)
     (tmp_path / "twin.state.v3.json").write_text("{}\n")
     (tmp_path / "twin.info.v3.json").unlink()
-    (tmp_path / "twin.state.v1.json").write_text("{}\n")  # a file of the previous version
+    (tmp_path / "twin.state.v2.json").write_text("{}\n")  # a file of the previous version
     stale = run("--check", "--dir", str(tmp_path))
     assert stale.returncode == 1
     listed = sorted(line.rsplit("/", 1)[-1] for line in stale.stdout.splitlines())
-    assert listed == ["twin.info.v3.json", "twin.state.v1.json", "twin.state.v3.json"]
+    assert listed == ["twin.info.v3.json", "twin.state.v2.json", "twin.state.v3.json"]
     assert (tmp_path / "twin.state.v3.json").read_text() == "{}\n"  # --check writes nothing
     wrote = run("--dir", str(tmp_path))
     assert wrote.returncode == 0 and wrote.stdout.count("wrote ") == len(files)
-    assert "twin.state.v1.json" in wrote.stderr  # not the generator's: reported, left alone
-    assert schemas.stale_files(tmp_path) == ["twin.state.v1.json"]
+    assert "twin.state.v2.json" in wrote.stderr  # not the generator's: reported, left alone
+    assert schemas.stale_files(tmp_path) == ["twin.state.v2.json"]
     assert all((tmp_path / name).read_text() == text for name, text in files.items())
 
 
@@ -91,10 +91,12 @@ def test_round_trip_and_schema(messages, kind):
     msg = messages[kind]
     data = wire.encode(msg)
     doc = orjson.loads(data)
-    assert doc["schema"] == f"twin.{kind}.v3" and doc["seq"] == 3 and doc["n"] == N and doc["dt"] == 1e-3
+    assert doc["schema"] == f"twin.{kind}.v3" and doc["stream"] == wire.REPLAY_STREAM
+    assert doc["seq"] == 3 and doc["n"] == N and doc["dt"] == 1e-3
     validator(kind).validate(doc)
     back = wire.decode(data, kind=kind, n_rollers=15, bearing_id="b0")
-    assert (back.seq, back.t0, back.dt, back.n, back.model) == (msg.seq, msg.t0, msg.dt, N, msg.model)
+    assert (back.stream, back.seq, back.t0, back.dt, back.n, back.model) == (msg.stream, msg.seq, msg.t0, msg.dt, N,
+                                                                              msg.model)
     for name, a in msg.arrays.items():
         np.testing.assert_array_equal(back[name], a)  # float64 survives JSON exactly
     assert back.n_rollers == (None if kind == "ring_forces" else 15)
@@ -230,9 +232,12 @@ BAD = [
     ("unknown_schema", lambda m: mutate(m, schema="twin.state.v1"), True),  # the previous contract
     ("unknown_schema", lambda m: v1_state(m), True),  # a whole v1 block
     ("unknown_schema", lambda m: mutate(m, schema="twin.state.v4"), True),
-    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v2"), True),  # the rotating contract before sensors
+    ("unknown_schema", lambda m: mutate(m, schema="twin.state.v2"), True),  # v2: no stream id, exact velocities
     ("unknown_schema", lambda m: mutate(m, schema=None), True),
     ("unknown_schema", lambda m: mutate(m, schema="twin.truth.v3"), True),  # truth schema on a state key
+    ("bad_field", lambda m: mutate(m, stream="ABCDEF0123456789"), True),  # upper case
+    ("bad_field", lambda m: mutate(m, stream=12345), True),
+    ("bad_field", lambda m: mutate(m, stream=None), True),
     ("bad_field", lambda m: mutate(m, seq=KeyError), True),
     ("bad_field", lambda m: mutate(m, extra=1), True),
     ("bad_field", lambda m: mutate(m, seq=-1), True),
@@ -327,28 +332,21 @@ def test_encode_refuses_bad_messages(messages):
 
 
 def test_seq_tracker():
-    """Gaps are counted, duplicates and reordering raise, a jump back to 0 after a silence is a restart."""
-    now = [0.0]
-    t = SeqTracker(clock=lambda: now[0])
+    """Gaps are counted, duplicates and reordering raise (also a seq back to 0), a jump beyond the window is refused
+    without moving, and only a new stream id restarts."""
+    t = SeqTracker()
+    a, b = "a" * 16, "b" * 16
+    t.reset(a)
     assert [t.accept(s) for s in (5, 6, 9)] == [0, 0, 2]
-    assert t.missed == 2
-    with pytest.raises(wire.WireError) as info:
-        t.accept(9)
-    assert info.value.reason == "duplicate_seq"
-    with pytest.raises(wire.WireError) as info:
-        t.accept(7)
-    assert info.value.reason == "out_of_order_seq"
-    assert t.accept(0) == 0 and t.restarts == 1  # an early restart, on probation
-    assert t.accept(10) == 0 and t.restarts == 0 and t.suspect_restarts == 1 and t.last == 10  # old stream goes on
-    with pytest.raises(wire.WireError) as info:
-        t.accept(0)  # strict now: the stream is still live
-    assert info.value.reason == "suspect_restart" and t.last == 10
-    with pytest.raises(wire.WireError) as info:
-        t.accept(1012)  # beyond the window: the expected seq stays
-    assert info.value.reason == "seq_jump" and t.last == 10
-    now[0] += 1.0  # RESTART_SILENCE_S without an accepted block
-    assert t.accept(0) == 0 and t.restarts == 1  # sender restart
-    assert t.accept(1) == 0 and t.last == 1
+    assert t.missed == 2 and t.restarts == 0 and not t.is_new(a) and t.is_new(b)
+    for seq, reason in [(9, "duplicate_seq"), (7, "out_of_order_seq"), (0, "out_of_order_seq"),
+                        (1010, "seq_jump")]:
+        with pytest.raises(wire.WireError) as info:
+            t.accept(seq)
+        assert info.value.reason == reason and t.last == 9
+    assert t.accept(10) == 0
+    t.reset(b)  # the sender restarted: a new stream id
+    assert t.restarts == 1 and t.stream == b and t.accept(0) == 0 and t.accept(1) == 0 and t.last == 1
 
 
 def test_keys():

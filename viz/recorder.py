@@ -45,7 +45,8 @@ from twin.config import BearingConfig
 from twin.physics.contact import LOADED_FRACTION, contact_load
 from twin.physics.paper import DEFAULT_LOAD
 from twin.service import wire
-from twin.service.stream import RESTART_SILENCE_S, Rejects, SeqTracker
+from twin.service.segments import segment_path
+from twin.service.stream import Rejects, SeqRanges, SeqTracker
 
 log = logging.getLogger("twin.viz")
 TIMELINE = "sim_time"
@@ -242,49 +243,91 @@ def load_zone_arc(angles: np.ndarray, loaded: np.ndarray, half_width: float) -> 
 
 
 class Recorder:
-    """Turns decoded messages into Rerun columns; :meth:`close` flushes the file."""
+    """Turns decoded messages into Rerun columns; :meth:`close` flushes the file.
+
+    The file is written in segments of ``segment_s`` seconds of the timeline (None: one file): each segment is a
+    complete .rrd of its own (static parts and blueprint included, the same recording id, so the viewer merges
+    them), closed with its footer when the timeline passes its end, so a killed recorder loses at most the open
+    segment's unflushed tail. ``first_segment`` numbers the first file (a restarted recorder goes on after the
+    segments it wrote before).
+    """
 
     def __init__(self, cfg: BearingConfig, bearing_id: str, path: Path | None, viewer: str | None = None,
-                 spawn: bool = False, q_range: float | None = None, restart_silence: float = RESTART_SILENCE_S):
+                 spawn: bool = False, q_range: float | None = None, segment_s: float | None = None,
+                 first_segment: int = 0, recording_id: str | None = None):
         if path is None and viewer is None and not spawn:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
+        if segment_s is not None and not segment_s > 0:
+            raise ValueError(f"segment length must be > 0 s, got {segment_s}")
         self.cfg, self.bearing_id = cfg, bearing_id
         #: the drawing's colour scale, 0..q_range N (fixed for the whole recording)
         self.q_range = load_range(cfg) if q_range is None else float(q_range)
-        self.rec = rr.RecordingStream("bearing-twin")
-        self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
-        sinks: list[Any] = []
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
-        if spawn:
-            self.rec.spawn(connect=False)
-        if viewer is not None or spawn:
-            sinks.append(rr.GrpcSink(viewer) if viewer else rr.GrpcSink())
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint(cfg, self.q_range))
-        self.path = path
-        self.trackers = {k: SeqTracker(restart_silence=restart_silence) for k in wire.KINDS}
+        self.path, self.viewer, self.segment_s = path, viewer, segment_s
+        self.recording_id = recording_id or f"bearing-twin-{bearing_id}"
+        self.segment = first_segment
+        #: every segment file written so far, the open one last
+        self.segments: list[str] = []
+        self._segment_end: float | None = None  # timeline time (s) at which the open segment closes
+        self._blueprint = blueprint(cfg, self.q_range)
+        self._live = viewer is not None or spawn  # every segment also streams to the viewer
+        self._open(spawn=spawn)
+        self.trackers = {k: SeqTracker() for k in wire.KINDS}
         self.counts: Counter[str] = Counter()  # blocks logged per kind
         self.duplicates = 0  # blocks the sequence check skipped (any reason; per reason in seq_rejects)
         self.seq_rejects = Rejects(log)  # counts per reason, logs the first few, then every 1000th
         self.unpaired = 0
         self.paired = 0
+        #: the seqs paired, per stream id (what ``twin up`` checks against what was published)
+        self.paired_seqs: dict[str, SeqRanges] = {}
         self.drawings = 0
         self.documents: Counter[str] = Counter()  # health and alerts documents logged
         self._findings_text: str | None = None
         self.last_error_pct: float | None = None
-        self._epochs = [0.0]  # time offset of each stream restart, so a restart never overwrites history
+        #: time offset (s) of each stream id on the timeline, in order of appearance, so a restart never overwrites
+        #: history
+        self._epochs: dict[str, float] = {}
         self._t_end = 0.0
-        self._pending: dict[str, dict[tuple[int, int], wire.Message]] = {"truth": {}, "roller_loads": {},
+        self._pending: dict[str, dict[tuple[str, int], wire.Message]] = {"truth": {}, "roller_loads": {},
                                                                            "ring_forces": {}}
         # the drawing pairs a state block (angles, load) with the roller_loads of the same (epoch, seq)
-        self._draw_state: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._draw_loads: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
+        self._draw_state: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._draw_loads: dict[tuple[str, int], tuple[np.ndarray, float]] = {}
         self._fixed_angles = cfg.roller_angles()
         # the sensor panels pair a state block's measured positions with the truth and ring_forces of its key
         self._sense_state: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.last_baseline_error_pct: float | None = None
         self._static()
+
+    def _open(self, spawn: bool = False) -> None:
+        """A new RecordingStream writing segment :attr:`segment` (and streaming to the viewer, if any)."""
+        self.rec = rr.RecordingStream("bearing-twin", recording_id=self.recording_id)
+        self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
+        sinks: list[Any] = []
+        if self.path is not None:
+            seg = segment_path(self.path, self.segment)
+            seg.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(seg)))
+            self.segments.append(str(seg))
+        if spawn:
+            self.rec.spawn(connect=False)
+        if self._live:
+            sinks.append(rr.GrpcSink(self.viewer) if self.viewer else rr.GrpcSink())
+        self.rec.set_sinks(*sinks, default_blueprint=self._blueprint)
+
+    def _advance_segment(self, t: float) -> None:
+        """Close the open segment and start the next once the timeline reaches ``t`` s past its end."""
+        if self.segment_s is None:
+            return
+        if self._segment_end is None:
+            self._segment_end = (math.floor(t / self.segment_s) + 1) * self.segment_s
+        elif t >= self._segment_end:
+            self.rec.flush()
+            self.rec.disconnect()  # the segment's footer: a complete file
+            log.info("closed recording segment %s", self.segments[-1] if self.segments else "(viewer only)")
+            self.segment += 1
+            self._segment_end = (math.floor(t / self.segment_s) + 1) * self.segment_s
+            self._open()
+            self._static()
 
     # -- static parts ---------------------------------------------------------------
     def _static(self) -> None:
@@ -384,24 +427,19 @@ class Recorder:
         """Log one validated message (any kind) of this bearing."""
         tracker = self.trackers[msg.kind]
         try:
-            suspect = tracker.suspect_restarts
-            gap = tracker.accept_message(msg)
+            gap = tracker.accept_message(msg)  # a new stream id resets the kind's tracker
         except wire.WireError as exc:
             self.duplicates += 1
             self.seq_rejects.add(exc.reason, f"{msg.kind} block skipped: {exc}")
             return
-        if tracker.suspect_restarts != suspect:  # a forged restart taken back: so is the epoch it opened
-            self.seq_rejects.add("suspect_restart", f"{msg.kind} seq {msg.seq} continues the stream: the restart "
-                                                    "before it was forged")
-            del self._epochs[max(t.restarts for t in self.trackers.values()) + 1:]
         if gap:
             log.warning("%d %s block(s) missing before seq %d", gap, msg.kind, msg.seq)
-        if tracker.restarts >= len(self._epochs):  # the first stream to see a restart opens the epoch
-            self._epochs.append(self._t_end)
-        epoch = min(tracker.restarts, len(self._epochs) - 1)
-        t = msg.times + self._epochs[epoch]
+        if msg.stream not in self._epochs:  # the first kind to see a stream id opens its epoch
+            self.new_stream(msg.stream)
+        t = msg.times + self._epochs[msg.stream]
+        self._advance_segment(float(t[0]))
         self._t_end = max(self._t_end, float(t[-1]) + msg.dt)
-        key = (epoch, msg.seq)
+        key = (msg.stream, msg.seq)
         if msg.kind == "state":
             self._state(msg, t, key)
         elif msg.kind == "truth":
@@ -421,7 +459,15 @@ class Recorder:
         if msg.kind != "state":
             self._pair(msg, key, t)
 
-    def _state(self, msg: wire.Message, t: np.ndarray, key: tuple[int, int]) -> None:
+    def new_stream(self, stream: str) -> None:
+        """Open stream id ``stream``'s epoch: its times go after everything recorded so far (a restart appends)."""
+        if self._epochs:
+            log.warning("stream restarted: stream id %s, recorded from %.3f s on the timeline", stream, self._t_end)
+        self._epochs[stream] = self._t_end
+        while len(self._epochs) > MAX_PENDING:  # bounded: forged stream ids must not grow it
+            self._epochs.pop(next(iter(self._epochs)))
+
+    def _state(self, msg: wire.Message, t: np.ndarray, key: tuple[str, int]) -> None:
         """External load, ring displacements, cage angle and shaft speed (when sent); the drawing's angles."""
         self._series("state/f_ext", t, msg["f_ext"])
         self._series("state/ir_pos_um", t, msg["ir_pos"] * 1e6)
@@ -444,12 +490,12 @@ class Recorder:
             self._keep(self._sense_state, key, (msg["ir_pos"], msg["or_pos"], msg["roller_angles"]))
 
     @staticmethod
-    def _keep(d: dict, key: tuple[int, int], value: Any) -> None:
+    def _keep(d: dict, key: tuple[str, int], value: Any) -> None:
         d[key] = value
         while len(d) > MAX_PENDING:  # a partner that never comes (e.g. no inference node): drop the oldest
             d.pop(next(iter(d)))
 
-    def _draw_if_ready(self, key: tuple[int, int]) -> None:
+    def _draw_if_ready(self, key: tuple[str, int]) -> None:
         if key in self._draw_state and key in self._draw_loads:
             ang, f_ext = self._draw_state.pop(key)
             q, t = self._draw_loads.pop(key)
@@ -488,7 +534,7 @@ class Recorder:
                                                         show_labels=True, draw_order=35.0))
         self.drawings += 1
 
-    def _pair(self, msg: wire.Message, key: tuple[int, int], t: np.ndarray) -> None:
+    def _pair(self, msg: wire.Message, key: tuple[str, int], t: np.ndarray) -> None:
         pend = self._pending
         pend[msg.kind][key] = msg
         for kind, d in pend.items():
@@ -502,6 +548,7 @@ class Recorder:
         for d in pend.values():
             del d[key]
         self.paired += 1
+        self.paired_seqs.setdefault(key[0], SeqRanges()).add(key[1])
         self._errors(truth["roller_loads"], loads["roller_loads"], t)
         self._series("residual/inner", t, truth["ir_force"] - rings["ir_force"])
         self._series("residual/outer", t, truth["or_force"] - rings["or_force"])
@@ -548,7 +595,8 @@ class Recorder:
     # -- condition monitoring ---------------------------------------------------------
     def add_document(self, kind: str, doc: dict[str, Any]) -> None:
         """Log one validated health or alerts document of the monitor node (see the module)."""
-        offset = self._epochs[-1]  # the stream epoch the monitor is in (it restarts with the stream)
+        offset = next(reversed(self._epochs.values()), 0.0)  # the latest stream's epoch (the monitor restarts with it)
+        self._advance_segment((doc["t1"] if kind == "health" else doc["t"]) + offset)
         if kind == "health":
             self._health(doc, doc["t1"] + offset)
         elif kind == "alerts":
@@ -627,8 +675,9 @@ class Recorder:
                 "pending": {k: len(v) for k, v in self._pending.items()},
                 "missed_blocks": {k: t.missed for k, t in self.trackers.items()},
                 "duplicates": self.duplicates, "seq_rejected": dict(self.seq_rejects.counts),
-                "restarts": self.trackers["state"].restarts,
-                "drawings": self.drawings, "documents": dict(self.documents),
+                "restarts": self.trackers["state"].restarts, "streams": len(self._epochs),
+                "drawings": self.drawings, "documents": dict(self.documents), "segments": list(self.segments),
+                "paired_seqs": {s: r.ranges for s, r in self.paired_seqs.items()},
                 "error_median_loaded_pct": self.last_error_pct, "path": str(self.path) if self.path else None}
 
     def close(self) -> None:

@@ -8,8 +8,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from twin.argtypes import (
     Parser,
@@ -31,9 +36,33 @@ from twin.physics.sensors import (
     DEFAULT_NOISE_SEED,
     SensorSpec,
 )
-from twin.service import defaults, wire, zenoh_io
+from twin.service import auth, defaults, wire, zenoh_io
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+#: the environment variable ``twin up`` names itself in (its PID): a node whose parent is no longer that process
+#: stops as on SIGTERM (the fallback of the parent-death signal twin up asks Linux for)
+PARENT_PID_ENV = "TWIN_PARENT_PID"
+#: s between the watchdog's looks at the parent
+PARENT_POLL_S = 0.5
+
+
+def watch_parent(env: dict[str, str] | None = None) -> threading.Thread | None:
+    """When :data:`PARENT_PID_ENV` names a PID, a daemon thread that sends this process SIGTERM once its parent is
+    no longer that process (re-parented: the supervisor died, even by SIGKILL); None otherwise."""
+    text = (os.environ if env is None else env).get(PARENT_PID_ENV)
+    if not text or not text.isdigit():
+        return None
+    parent = int(text)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        logging.getLogger("twin.node").warning("the supervisor (PID %d) is gone: stopping", parent)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    th = threading.Thread(target=watch, name="parent-watchdog", daemon=True)
+    th.start()
+    return th
 
 
 def bearing_id(text: str) -> str:
@@ -52,9 +81,27 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--log-level", choices=LOG_LEVELS, default="info")
     p.add_argument("--stats-period", type=positive_float, default=defaults.STATS_PERIOD, metavar="S",
                    help=f"seconds between statistics log lines (default {defaults.STATS_PERIOD:g})")
+    p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                   help=f"the run's stream key (hex, a 0600 file): sign what the node publishes and reject messages "
+                        f"without its HMAC as unauthenticated (default: ${auth.KEY_FILE_ENV}, else ${auth.KEY_ENV}, "
+                        f"else none: nothing is signed or checked; twin up hands its nodes one)")
+    p.add_argument("--cache-blocks", type=positive_int, default=defaults.CACHE_BLOCKS, metavar="N",
+                   help=f"messages each publisher keeps for subscribers that recover them after a restart, and the "
+                        f"most a subscription fetches on start (default {defaults.CACHE_BLOCKS}: "
+                        f"{defaults.CACHE_S:g} s of the default stream)")
     zenoh_io.add_zenoh_args(p)
     add_bearing_args(p)
     return p
+
+
+def node_auth(args: argparse.Namespace, prog: str) -> auth.Authenticator:
+    """The node's Authenticator from --key-file or the environment; without a key a warning says what that means."""
+    key = auth.load_key(args.key_file)
+    if key is None:
+        logging.getLogger(prog).warning(
+            "no stream key (--key-file, $%s or $%s): messages are neither signed nor checked, so any process "
+            "that reaches the Zenoh network can publish into twin/*", auth.KEY_FILE_ENV, auth.KEY_ENV)
+    return auth.Authenticator(key)
 
 
 def add_simulator_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
@@ -97,6 +144,18 @@ def add_simulator_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
     return acts
 
 
+def add_receiver_args(p: argparse.ArgumentParser) -> None:
+    """--sample-rate of a receiving node (infer, viz, monitor): the stream's configured rate, checked on every block."""
+    p.add_argument("--sample-rate", type=positive_float, default=None, metavar="HZ",
+                   help="the stream's sample rate: a block whose dt is not 1/HZ is rejected as bad_time (default: "
+                        "each stream id's first block sets it; twin up passes its own)")
+
+
+def sample_period(args: argparse.Namespace) -> float | None:
+    """The configured sample period (s) of :func:`add_receiver_args`' --sample-rate, or None."""
+    return None if args.sample_rate is None else 1.0 / args.sample_rate
+
+
 def bearing_config(args: argparse.Namespace) -> BearingConfig:
     """The node's BearingConfig from --config, --rollers and --clearance."""
     return bearing_from_args(args)
@@ -108,6 +167,7 @@ def run_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argpars
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {prog} %(levelname)s %(message)s")
+    watch_parent()
     try:
         return int(body(args) or 0)
     except TwinError as exc:
