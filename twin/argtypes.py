@@ -105,14 +105,3 @@ def bearing_from_args(args: argparse.Namespace, **extra: object) -> BearingConfi
         return BearingConfig.from_toml(args.config, **overrides)
     return BearingConfig(**{k: v for k, v in overrides.items() if v is not None})
 
-
-def nonneg_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from exc
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return v
-
