@@ -178,11 +178,11 @@ def test_alerts_are_edge_triggered():
     # 5.8 at 26 and 13 kN where the healthy bearing has 3.4 and 6.8
     assert alerts[1]["value"] == pytest.approx(3.1, abs=0.15) and alerts[1]["limit"] == 5.0 and alerts[1]["active"]
     assert not alerts[2]["active"] and alerts[2]["value"] == pytest.approx(5.8, abs=0.1)
-    # the dent stops pulsing (the truth now from the healthy bearing, same motion): the finding clears once the
-    # window has none of its pulses left, and only once
+    # the dent stops pulsing (the accelerometer now reads the healthy bearing's net force, same motion): the finding
+    # clears once the window has none of its pulses left, and only once
     clean = blocks(DENTED, 60, est=est, sim=sim, start_seq=180)
-    for _, truth, _, rings in zip(*[iter(clean)] * 4, strict=True):
-        truth.arrays["or_force"] = rings["or_force"].copy()
+    for state, _, _, rings in zip(*[iter(clean)] * 4, strict=True):
+        state.arrays["or_acc"] = rings["or_force"] / DENTED.outer_mass
     docs = feed(mon, clean)
     alerts = [d for k, d in docs if k == "alerts"]
     health = [d for k, d in docs if k == "health"]

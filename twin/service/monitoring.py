@@ -9,8 +9,9 @@ their partners, like the recorder), keeps a sliding window of the paired samples
   pressure, smallest static safety factor s0, mean radial load, load zone, mean speed, the
   characteristic frequencies, the rating life at the mean load, and the life consumed since the
   stream started (Palmgren-Miner over every paired sample, not only the window's);
-* defect findings from the residual r = measured outer-ring net force (truth ``or_force``, what an
-  accelerometer on the ring measures) - the twin's estimate (ring_forces ``or_force``), with
+* defect findings from the residual of :func:`twin.monitor.residual.outer_residual`: the measured
+  outer-ring net force (the state block's accelerometer, m a) - the twin's estimate (ring_forces
+  ``or_force``), plus the contact force the estimate's offset from the probes stands for, with
   :func:`twin.monitor.diagnosis.diagnose` in ``auto`` mode: the envelope spectrum where the stream is
   fast enough for its band, else the raw spectrum with the lines folded (a 1 kHz stream);
 * edge-triggered alerts: s0 falling below its limit (and back), a finding appearing (and clearing).
@@ -40,6 +41,7 @@ from twin.monitor.diagnosis import (
     folded_frequency,
     min_duration,
 )
+from twin.monitor.residual import outer_residual
 from twin.service import defaults, wire
 from twin.service.stream import SeqTracker
 
@@ -160,7 +162,9 @@ class Monitor:
         self.paired += 1
         block = PairedBlock(epoch=key[0], seq=msg.seq, t0=state.t0, dt=state.dt, shaft_speed=state["shaft_speed"],
                             cage_angle=state["cage_angle"], roller_angles=state["roller_angles"],
-                            roller_loads=loads["roller_loads"], residual=truth["or_force"] - rings["or_force"],
+                            roller_loads=loads["roller_loads"], residual=outer_residual(
+                                self.cfg, state["or_acc"], rings["or_force"], state["ir_pos"], state["or_pos"],
+                                rings["ir_pos"], rings["or_pos"], state["roller_angles"]),
                             model=rings.model)
         return self._take(block)
 
