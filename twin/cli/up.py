@@ -49,6 +49,10 @@ RESTART_BUDGET = 5
 BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.5, 8.0
 #: the nodes, in the order they stop (the simulator first, the recorder last)
 NODE_ORDER = ("sim", "infer", "monitor", "viz")
+#: s of stream a restarted inference node answers again before the last block its predecessor reported answered:
+#: what it answered after its last info reply, or had not yet sent when it was killed (receivers count the repeats
+#: as duplicate_seq)
+RESUME_MARGIN_S = 2.0
 #: linux/prctl.h: the signal a process gets when its parent dies
 PR_SET_PDEATHSIG = 1
 
@@ -113,7 +117,8 @@ def cache_blocks(args: argparse.Namespace) -> int:
 
 
 def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
-    return [sys.executable, "-m", module, "--connect", endpoint, "--bearing-id", args.bearing_id,
+    # clients of the router: a node listens nowhere, everything passes the router (and its access control)
+    return [sys.executable, "-m", module, "--mode", "client", "--connect", endpoint, "--bearing-id", args.bearing_id,
             "--log-level", args.log_level, "--cache-blocks", str(cache_blocks(args)),
             *forwarded(args, args.bearing_actions), *extra]
 
@@ -256,8 +261,9 @@ class Twin:
             cmd[i + 1] = str(next_free_segment(self.args.record, int(cmd[i + 1])))
         if name == "infer":  # resume after the last block the dead process answered (the cache has the rest)
             done = next((st for st in reversed(self.previous["infer"]) if st.get("stream")), None)
-            if done is not None and done.get("last_seq") is not None:
-                cmd = [*cmd, "--resume", f"{done['stream']}:{done['last_seq']}"]
+            margin = math.ceil(RESUME_MARGIN_S * self.args.sample_rate / self.args.block)
+            if done is not None and done.get("last_seq") is not None and done["last_seq"] >= margin:
+                cmd = [*cmd, "--resume", f"{done['stream']}:{done['last_seq'] - margin}"]
         return cmd
 
     def wait_ready(self, names: set[str], stop: Any) -> None:

@@ -29,9 +29,10 @@ STATS_PERIOD = 5.0
 WAIT_SUBSCRIBERS = 10.0
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
-#: s of stream each publisher keeps in its Zenoh cache, so a restarted subscriber recovers what it missed (blocks
+#: s of stream each publisher keeps in its Zenoh cache, so a restarted subscriber recovers what it missed (twice the
+#: 10 s a restarted inference node took to import torch and load the model on the busy 2-core machine; blocks
 #: of the default stream: CACHE_S * SAMPLE_RATE / BLOCK)
-CACHE_S = 10.0
+CACHE_S = 20.0
 CACHE_BLOCKS = round(CACHE_S * SAMPLE_RATE / BLOCK)
 #: s between the advanced publishers' heartbeats (how soon a subscriber notices a sample it missed)
 HEARTBEAT_S = 0.5

@@ -58,7 +58,8 @@ def add_zenoh_args(p: argparse.ArgumentParser, mode: str | None = None) -> None:
     g.add_argument("--connect", type=endpoint, action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to connect to, repeatable (default {defaults.ENDPOINT} without a config file)")
     g.add_argument("--listen", type=endpoint, action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, repeatable (default: none for peers)")
+                   help=f"endpoint to listen on, repeatable (default: a peer listens on tcp/{defaults.HOST}:0 only, "
+                        f"for the other peers on this host; a client listens nowhere)")
     g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="full Zenoh configuration (JSON5); --connect/--listen override its endpoints")
     default_text = mode or "the config file's, else peer"
@@ -97,6 +98,8 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
         _insert(cfg, "scouting/multicast/enabled", False)
         if not opts.connect and opts.mode != "router":
             _insert(cfg, "connect/endpoints", [defaults.ENDPOINT])
+        if opts.mode in (None, "peer"):  # a peer listens on loopback only (Zenoh's default is every interface)
+            _insert(cfg, "listen/endpoints", [f"tcp/{defaults.HOST}:0"])
     if opts.connect:
         _insert(cfg, "connect/endpoints", list(opts.connect))
     if opts.listen:
