@@ -21,7 +21,7 @@ services:
     image: eclipse/zenoh:1.10.2
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
     ports:
-      - "7447:7447"
+      - "127.0.0.1:7447:7447"  # this host only; write another address here to serve other machines
     restart: unless-stopped
     init: true
     healthcheck:
@@ -33,7 +33,7 @@ services:
 
   infer:
     <<: *node
-    command: ["twin-infer", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--model", "default"]
+    command: ["twin-infer", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--model", "default"]
     depends_on:
       zenoh:
         condition: service_healthy
@@ -47,7 +47,7 @@ services:
 
   viz:
     <<: *node
-    command: ["twin-viz", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0",
+    command: ["twin-viz", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0",
               "--record", "/recordings/twin-{start}.rrd"]
     volumes:
       - ./recordings:/recordings
@@ -65,7 +65,7 @@ services:
   monitor:
     <<: *node
     # condition monitoring: health on twin/health/b0 once a second, alerts on twin/alerts/b0
-    command: ["twin-monitor", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--window", "3",
+    command: ["twin-monitor", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--window", "3",
               "--period", "1", "--s0-limit", "2"]
     depends_on:
       zenoh:
@@ -80,7 +80,7 @@ services:
 
   sim:
     <<: *node
-    command: ["twin-sim", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--profile", "paper",
+    command: ["twin-sim", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--profile", "paper",
               "--load", "13000", "--speed-rpm", "3000", "--speed", "1"]
     depends_on:
       # start streaming only when the estimator, the monitor and the recorder listen, so no block is lost

@@ -47,6 +47,7 @@ def test_node_services(name):
     parse(test[1:])
     assert test[test.index("--node") + 1] == name
     assert svc["env_file"] == "./secrets/twin.env"  # the stream key (TWIN_KEY), made by python -m twin.service.auth
+    assert svc["command"][svc["command"].index("--mode") + 1] == "client"  # through the router, listening nowhere
 
 
 def test_sim_turns_like_the_demo():
@@ -72,7 +73,7 @@ def test_monitor_runs_with_the_defaults_of_twin_up():
 
     cmd = COMPOSE["services"]["monitor"]["command"]
     assert cmd[0] == "twin-monitor"
-    assert vars(monitor_main.build_parser().parse_args(cmd[1:])) | {"connect": []} == \
+    assert vars(monitor_main.build_parser().parse_args(cmd[1:])) | {"connect": [], "mode": None} == \
         vars(monitor_main.build_parser().parse_args(["--bearing-id", "b0"]))
 
 
@@ -81,7 +82,7 @@ def test_router_is_the_official_zenoh_image_of_our_zenoh_release():
     image, tag = z["image"].split(":")
     assert image == "eclipse/zenoh"
     assert tag == importlib.metadata.version("eclipse-zenoh")
-    assert "tcp/0.0.0.0:7447" in z["command"] and "7447:7447" in z["ports"]
+    assert "tcp/0.0.0.0:7447" in z["command"] and "127.0.0.1:7447:7447" in z["ports"]
     assert z["healthcheck"]["test"][0] == "CMD" and z["restart"] == "unless-stopped"
 
 
