@@ -122,4 +122,5 @@ def test_twin_up_bad_input(tmp_path, capsys):
     with router(port):  # the port is taken
         r = subprocess.run([sys.executable, "-m", "twin.cli", "up", "--port", str(port), "--record",
                             str(tmp_path / "x.rrd")], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "cannot start the Zenoh router" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and f"port {port} on 127.0.0.1 is in use" in r.stderr and "Traceback" not in r.stderr
+    assert ".rs:" not in r.stderr and r.stderr.count("\n") == 1
