@@ -124,3 +124,6 @@ def test_twin_up_bad_input(tmp_path, capsys):
                             str(tmp_path / "x.rrd")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and f"port {port} on 127.0.0.1 is in use" in r.stderr and "Traceback" not in r.stderr
     assert ".rs:" not in r.stderr and r.stderr.count("\n") == 1
+    assert twin_main(["up", "--port", str(free_port()), "--record", str(tmp_path / "x.rrd"), "--zenoh-config",
+                      str(tmp_path / "missing.json5")]) == 2
+    assert "Zenoh configuration file not found" in capsys.readouterr().err

@@ -102,6 +102,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", type=positive_float, default=defaults.CACHE_S, metavar="S",
                    help=f"s of stream every publisher keeps for a restarted node to recover (default "
                         f"{defaults.CACHE_S:g})")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="a Zenoh JSON5 configuration for the router and every node (each still gets its own mode: "
+                        "router on --port, clients connecting to it)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     sim_actions = add_simulator_args(p)
@@ -120,6 +123,7 @@ def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str)
     # clients of the router: a node listens nowhere, everything passes the router (and its access control)
     return [sys.executable, "-m", module, "--mode", "client", "--connect", endpoint, "--bearing-id", args.bearing_id,
             "--log-level", args.log_level, "--cache-blocks", str(cache_blocks(args)),
+            *(["--zenoh-config", str(args.zenoh_config)] if args.zenoh_config else []),
             *forwarded(args, args.bearing_actions), *extra]
 
 
@@ -180,7 +184,10 @@ class Twin:
             raise TwinError(f"port {args.port} on {defaults.HOST} is in use (another twin up or a Zenoh router "
                             f"serves it): stop that one or choose another --port")
         try:
-            self.router = zenoh_io.open_session(zenoh_io.router_options(args.port))
+            opts = zenoh_io.router_options(args.port)
+            if args.zenoh_config is not None:
+                opts = zenoh_io.ZenohOptions(mode="router", listen=opts.listen, config_file=args.zenoh_config)
+            self.router = zenoh_io.open_session(opts)
         except TwinError as exc:
             raise TwinError(f"cannot start the Zenoh router on {self.endpoint}: {exc}") from None
         # the run's stream key: a 0600 file in a 0700 directory, named to the nodes by an environment variable
