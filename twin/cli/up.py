@@ -49,6 +49,10 @@ RESTART_BUDGET = 5
 BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.5, 8.0
 #: the nodes, in the order they stop (the simulator first, the recorder last)
 NODE_ORDER = ("sim", "infer", "monitor", "viz")
+#: s of stream a restarted inference node answers again before the last block its predecessor reported answered:
+#: what it answered after its last info reply, or had not yet sent when it was killed (receivers count the repeats
+#: as duplicate_seq)
+RESUME_MARGIN_S = 2.0
 #: linux/prctl.h: the signal a process gets when its parent dies
 PR_SET_PDEATHSIG = 1
 
@@ -98,6 +102,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", type=positive_float, default=defaults.CACHE_S, metavar="S",
                    help=f"s of stream every publisher keeps for a restarted node to recover (default "
                         f"{defaults.CACHE_S:g})")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="a Zenoh JSON5 configuration for the router and every node (each still gets its own mode: "
+                        "router on --port, clients connecting to it)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     sim_actions = add_simulator_args(p)
@@ -113,8 +120,10 @@ def cache_blocks(args: argparse.Namespace) -> int:
 
 
 def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
-    return [sys.executable, "-m", module, "--connect", endpoint, "--bearing-id", args.bearing_id,
+    # clients of the router: a node listens nowhere, everything passes the router (and its access control)
+    return [sys.executable, "-m", module, "--mode", "client", "--connect", endpoint, "--bearing-id", args.bearing_id,
             "--log-level", args.log_level, "--cache-blocks", str(cache_blocks(args)),
+            *(["--zenoh-config", str(args.zenoh_config)] if args.zenoh_config else []),
             *forwarded(args, args.bearing_actions), *extra]
 
 
@@ -175,7 +184,10 @@ class Twin:
             raise TwinError(f"port {args.port} on {defaults.HOST} is in use (another twin up or a Zenoh router "
                             f"serves it): stop that one or choose another --port")
         try:
-            self.router = zenoh_io.open_session(zenoh_io.router_options(args.port))
+            opts = zenoh_io.router_options(args.port)
+            if args.zenoh_config is not None:
+                opts = zenoh_io.ZenohOptions(mode="router", listen=opts.listen, config_file=args.zenoh_config)
+            self.router = zenoh_io.open_session(opts)
         except TwinError as exc:
             raise TwinError(f"cannot start the Zenoh router on {self.endpoint}: {exc}") from None
         # the run's stream key: a 0600 file in a 0700 directory, named to the nodes by an environment variable
@@ -256,8 +268,9 @@ class Twin:
             cmd[i + 1] = str(next_free_segment(self.args.record, int(cmd[i + 1])))
         if name == "infer":  # resume after the last block the dead process answered (the cache has the rest)
             done = next((st for st in reversed(self.previous["infer"]) if st.get("stream")), None)
-            if done is not None and done.get("last_seq") is not None:
-                cmd = [*cmd, "--resume", f"{done['stream']}:{done['last_seq']}"]
+            margin = math.ceil(RESUME_MARGIN_S * self.args.sample_rate / self.args.block)
+            if done is not None and done.get("last_seq") is not None and done["last_seq"] >= margin:
+                cmd = [*cmd, "--resume", f"{done['stream']}:{done['last_seq'] - margin}"]
         return cmd
 
     def wait_ready(self, names: set[str], stop: Any) -> None:
