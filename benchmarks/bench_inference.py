@@ -1,6 +1,10 @@
-"""Inference cost per block: GNN graphs/s (Z = 15) of the torch path and the fused path, and the node's wire work.
+"""Inference cost per block: GNN graphs/s (Z = 15) of the torch path, the fused path and a PyTorch Geometric peer.
 
     .venv/bin/python benchmarks/bench_inference.py [--model default] [--threads 1] [--speed-rpm 3000] [--json]
+
+The PyTorch Geometric peer (``benchmarks/pyg_peer.py``) needs the benchmark extra:
+``.venv/bin/pip install -e .[bench]`` (``torch_geometric``); without it the peer's columns are skipped
+with a line saying so.
 
 For block sizes 1, 10, 100, 1000: graphs/s inside ``BearingEstimator.predict`` with the torch model's
 forward (``fast=False``, "old") and with the fused float32 pass of ``twin.learn.fast`` ("new"), in the
@@ -15,6 +19,14 @@ unused or the same in every graph; this depends on the loaded rollers), the meas
 float32 matmul peak (a 512 x 512 ``torch.mm`` loop) and the fraction of it each path reaches; the
 largest difference between the two paths' predictions on the benchmark's block; the load average
 before and after (the machine may be shared).
+
+The FLOP count is cross-checked with ``torch.utils.flop_counter.FlopCounterMode`` over the torch model's
+forward (it counts every matmul the model runs: the linear layers plus the ring ground fit's small
+einsum, 32 FLOPs). The PyG peer (the same network and weights as ``MessagePassing`` blocks over a
+disjoint-union ``edge_index``) is checked against the torch model's forward before it is timed (loads
+and ring forces within float32 rounding: at most PEER_RTOL of the largest value), then timed per block
+as a whole call, raw ring states in, loads out, like ``predict``; "ours/PyG" is the fused pass's
+graphs/s over the peer's.
 """
 
 from __future__ import annotations
@@ -27,6 +39,7 @@ import time
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from infer_node.node import InferNode
 from twin.config import BearingConfig
@@ -41,6 +54,11 @@ from twin.service import defaults, wire
 from twin.service.stream import SeqTracker
 
 BLOCKS = (1, 10, 100, 1000)
+#: the PyG peer must match the torch model's loads and ring forces within this fraction of their largest value
+PEER_RTOL = 1e-5
+#: what the benchmark prints where the peer cannot run
+PEER_MISSING = ("PyTorch Geometric peer skipped: torch_geometric is not installed "
+                "(.venv/bin/pip install -e .[bench] installs it)")
 
 
 class _NoSession:
@@ -69,6 +87,38 @@ def matmul_peak(min_time: float, repeat: int, size: int = 512) -> float:
     out = torch.empty(size, size)
     calls_per_s = best_rate(lambda: torch.mm(a, b, out=out), 1, min_time, repeat)
     return calls_per_s * 2 * size ** 3 / 1e9
+
+
+def counted_flops(model, cfg: BearingConfig, state: dict[str, np.ndarray], graphs: int = 10) -> float:
+    """FLOPs per graph of the torch model's forward as ``FlopCounterMode`` counts them (matmuls only)."""
+    g = build_graph(cfg, **{k: v[:graphs] for k, v in state.items()})
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        model(g)
+    return counter.get_total_flops() / len(g)
+
+
+def load_peer(model) -> tuple[object | None, str]:
+    """The PyG peer of ``model`` (benchmarks/pyg_peer.py) and the torch_geometric version, or None and why not."""
+    try:
+        import torch_geometric
+        from pyg_peer import PygBearingModel
+    except ImportError:
+        return None, PEER_MISSING
+    return PygBearingModel(model), f"torch_geometric {torch_geometric.__version__}"
+
+
+def peer_difference(peer, model, cfg: BearingConfig, state: dict[str, np.ndarray]) -> dict[str, float]:
+    """Largest differences of the peer's edge loads and node forces from the torch model's forward, relative to
+    the largest value of each; raises SystemExit when they exceed PEER_RTOL (the peer would not be the same
+    network)."""
+    with torch.inference_mode():
+        out = model(build_graph(cfg, **state))
+        q, _, forces, _ = peer(cfg, **state)
+    d = {"edge_loads_max_rel": float((q - out.edge_loads).abs().max() / out.edge_loads.abs().max()),
+         "node_forces_max_rel": float((forces - out.node_forces).abs().max() / out.node_forces.abs().max())}
+    if max(d.values()) > PEER_RTOL:
+        raise SystemExit(f"the PyG peer does not compute the shipped network: {d}")
+    return d
 
 
 def prediction_difference(old, new) -> dict[str, float]:
@@ -106,6 +156,10 @@ def main() -> None:
     peak = matmul_peak(args.min_time, args.repeat)
     gnn = new.model.gnn.config
     arch = architecture_flops(gnn, cfg.n_rollers)
+    state = {k: getattr(block, k) for k in ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext", "roller_angles")}
+    counted = counted_flops(old.model, cfg, state)
+    peer, peer_note = load_peer(old.model)
+    peer_diff = peer_difference(peer, old.model, cfg, state) if peer is not None else None
     rows = []
     for n in BLOCKS:
         s = {k: getattr(block, k)[:n] for k in ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext", "roller_angles")}
@@ -114,6 +168,8 @@ def main() -> None:
         executed = executed_flops(gnn, cfg.n_rollers, loaded) if new.fast else arch
         rate_old = best_rate(lambda s=s: old.predict(cfg, **s), n, args.min_time, args.repeat)
         rate_new = best_rate(lambda s=s: new.predict(cfg, **s), n, args.min_time, args.repeat)
+        rate_peer = (best_rate(lambda s=s: peer.predict(cfg, **s), n, args.min_time, args.repeat)
+                     if peer is not None else None)
         part = SampleBlock(**{f.name: getattr(block, f.name)[:n] for f in dataclasses.fields(SampleBlock)})
         payload = wire.encode(wire.state_message("b0", 0, cfg, part))
 
@@ -128,11 +184,13 @@ def main() -> None:
                      "old_peak_fraction": rate_old * arch / (peak * 1e9),
                      "new_peak_fraction": rate_new * arch / (peak * 1e9),
                      "new_executed_peak_fraction": rate_new * executed / (peak * 1e9),
+                     "peer_graphs_per_s": rate_peer,
+                     "ours_over_peer": rate_new / rate_peer if rate_peer else None,
                      "state_payload_bytes": len(payload)})
-    s = {k: getattr(block, k) for k in ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext", "roller_angles")}
-    diff = prediction_difference(old.predict(cfg, **s), new.predict(cfg, **s))
+    diff = prediction_difference(old.predict(cfg, **state), new.predict(cfg, **state))
     out = {"model": new.model_id, "fast": new.fast, "threads": args.threads, "speed_rpm": args.speed_rpm,
-           "architecture_flops_per_graph": arch, "matmul_peak_gflops": peak, "rows": rows,
+           "architecture_flops_per_graph": arch, "flop_counter_flops_per_graph": counted,
+           "matmul_peak_gflops": peak, "rows": rows, "peer": peer_note, "peer_difference": peer_diff,
            "difference": diff, "load_average_before": load_before, "load_average_after": os.getloadavg()}
     if args.json:
         print(json.dumps(out, indent=2))
@@ -140,16 +198,25 @@ def main() -> None:
     print(f"model {new.model_id}, Z = {cfg.n_rollers}, torch threads {args.threads}, {args.speed_rpm:g} rpm, "
           f"load average before {' '.join(f'{x:.2f}' for x in load_before)}")
     print(f"{'block':>6} {'old g/s':>9} {'new g/s':>9} {'speed-up':>8} {'new us/call':>11} {'node g/s':>9} "
-          f"{'old %pk':>7} {'new %pk':>7} {'exec %pk':>8} {'state bytes':>11}")
+          f"{'old %pk':>7} {'new %pk':>7} {'exec %pk':>8} {'PyG g/s':>9} {'ours/PyG':>8} {'state bytes':>11}")
     for r in rows:
+        pg = (f"{r['peer_graphs_per_s']:>9.0f} {r['ours_over_peer']:>7.1f}x" if r["peer_graphs_per_s"]
+              else f"{'-':>9} {'-':>8}")
         print(f"{r['block']:>6} {r['old_graphs_per_s']:>9.0f} {r['new_graphs_per_s']:>9.0f} "
               f"{r['new_graphs_per_s'] / r['old_graphs_per_s']:>7.1f}x {r['new_call_us']:>11.1f} "
               f"{r['node_graphs_per_s']:>9.0f} {100 * r['old_peak_fraction']:>6.1f}% "
               f"{100 * r['new_peak_fraction']:>6.1f}% {100 * r['new_executed_peak_fraction']:>7.1f}% "
-              f"{r['state_payload_bytes']:>11}")
-    print(f"FLOPs/graph: {arch / 1e6:.2f} M from the architecture (linear layers, as the torch model runs them); "
+              f"{pg} {r['state_payload_bytes']:>11}")
+    print(f"FLOPs/graph: {arch / 1e6:.2f} M from the architecture (linear layers, as the torch model runs them; "
+          f"FlopCounterMode over the torch forward: {counted / 1e6:.2f} M); "
           f"the fused pass executes {rows[-1]['executed_flops_per_graph'] / 1e6:.2f} M at "
           f"{rows[-1]['loaded_rollers']:.2f} loaded rollers")
+    if peer_diff is None:
+        print(peer_note)
+    else:
+        print(f"PyG peer ({out['peer']}, MessagePassing over a disjoint-union edge_index, the shipped weights) - "
+              f"torch forward: edge loads max {peer_diff['edge_loads_max_rel']:.1e}, node forces max "
+              f"{peer_diff['node_forces_max_rel']:.1e} of the largest value; timed as a whole call like predict")
     print(f"float32 matmul peak (512 x 512 torch.mm, {args.threads} thread): {peak:.1f} GFLOP/s; %pk = graphs/s x "
           "architecture FLOPs / peak, exec %pk with the FLOPs the fused pass executes")
     print(f"new - old on {len(block.ir_pos)} samples: loaded-roller loads max rel {diff['loaded_load_max_rel']:.2e} "
