@@ -1,9 +1,9 @@
 """Does `twin up` keep up with real time, and how long from state to roller loads?
 
     .venv/bin/python benchmarks/bench_live.py [--sample-rate HZ] [--block N] [--speed-rpm RPM] [--duration S]
-                                              [--port P]
+                                              [--port P] [--profile DIR [--profile-seconds S]]
 
-Runs ``twin up`` as processes (router + three nodes) and listens as an outside Zenoh client on
+Runs ``twin up`` as processes (router + four nodes) and listens as an outside Zenoh client on
 ``twin/state/<id>`` and ``twin/roller_loads/<id>``. It reports
 
 * end-to-end latency per block: roller_loads received minus the state's ``sent`` stamp (the
@@ -13,7 +13,11 @@ Runs ``twin up`` as processes (router + three nodes) and listens as an outside Z
 * CPU use of each node process (share of one core) during the run;
 * the load average (1 min) before and after the run.
 
-Defaults are the defaults of ``twin up`` (1 kHz in blocks of 50, the shaft at 3000 rpm).
+``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
+``--profile-seconds`` once the stream runs, writes its raw stacks to ``DIR/<node>.txt`` and prints each
+node's top functions by own time (share of one core; idle threads and waits in ``time.sleep`` left out).
+
+Defaults are the defaults of ``twin up`` (the stream of ``twin.service.defaults``, the shaft at 3000 rpm).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -31,7 +36,11 @@ import zenoh
 
 from twin.service import defaults, wire
 
-NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz"}
+NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz", "monitor": "monitor_node"}
+#: py-spy samples per second of --profile
+PROFILE_RATE = 100
+#: functions listed per node by --profile
+PROFILE_TOP = 8
 
 
 def cpu_seconds(pid: int) -> float:
@@ -58,6 +67,35 @@ def node_pids(parent: int) -> dict[str, int]:
     return out
 
 
+def start_profiles(pids: dict[str, int], directory: Path, seconds: float) -> dict[str, subprocess.Popen]:
+    """One ``py-spy record`` per node process, raw stacks to ``directory/<node>.txt``."""
+    exe = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    if not Path(exe).exists():
+        raise SystemExit("--profile needs py-spy: .venv/bin/pip install -e .[bench]")
+    directory.mkdir(parents=True, exist_ok=True)
+    return {k: subprocess.Popen([exe, "record", "-p", str(p), "-d", str(int(seconds)), "-r", str(PROFILE_RATE),
+                                 "-f", "raw", "--nolineno", "--nonblocking", "-o", str(directory / f"{k}.txt")],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for k, p in pids.items()}
+
+
+def top_functions(path: Path, seconds: float, top: int = PROFILE_TOP) -> list[tuple[str, float, float]]:
+    """(function, own share of one core, share with callees) of a py-spy raw file, the ``top`` largest own."""
+    own: dict[str, int] = {}
+    total: dict[str, int] = {}
+    for line in path.read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        frames = [f for f in stack.split(";") if f]
+        if not frames or "sleep" in frames[-1].split(" ")[0]:
+            continue
+        n = int(count)
+        own[frames[-1]] = own.get(frames[-1], 0) + n
+        for f in set(frames):
+            total[f] = total.get(f, 0) + n
+    norm = seconds * PROFILE_RATE
+    best = sorted(own, key=own.get, reverse=True)[:top]
+    return [(f, own[f] / norm, total[f] / norm) for f in best]
+
+
 def client(endpoint: str) -> zenoh.Session:
     """A plain Zenoh client session on ``endpoint``, retrying until the router is up."""
     cfg = zenoh.Config()
@@ -81,6 +119,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=30.0, help="simulated (= wall) seconds")
     ap.add_argument("--port", type=int, default=17600)
     ap.add_argument("--record", default="/tmp/bench_live.rrd")
+    ap.add_argument("--profile", type=Path, default=None, metavar="DIR", help="py-spy every node into DIR")
+    ap.add_argument("--profile-seconds", type=float, default=20.0, metavar="S")
     args = ap.parse_args()
     ep = f"tcp/127.0.0.1:{args.port}"
     cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
@@ -92,6 +132,7 @@ def main() -> None:
     arrivals: list[tuple[int, float, float]] = []  # seq, wall time received, simulated end time
     cpu0: dict[str, tuple[float, float]] = {}
     cpu1: dict[str, tuple[float, float]] = {}
+    profiles: dict[str, subprocess.Popen] = {}
     s = client(ep)
     try:
         sub_state = s.declare_subscriber(wire.key("state", "b0"), zenoh.handlers.FifoChannel(100000))
@@ -108,7 +149,10 @@ def main() -> None:
                 arrivals.append((doc["seq"], now, doc["t0"] + doc["n"] * doc["dt"]))
                 got = True
             if arrivals and not cpu0 and len(arrivals) * args.block / args.sample_rate > 2.0:
-                cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in node_pids(proc.pid).items()}
+                pids = node_pids(proc.pid)
+                cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
+                if args.profile is not None:
+                    profiles = start_profiles(pids, args.profile, args.profile_seconds)
             if cpu0 and not got:
                 for k, p in node_pids(proc.pid).items():  # keep each node's last reading before it exits
                     try:
@@ -119,6 +163,8 @@ def main() -> None:
                 time.sleep(0.001)
     finally:
         s.close()
+        for p in profiles.values():
+            p.wait()
     out = proc.stdout.read() if proc.stdout else ""
     lat = np.array([w - sent[q] for q, w, _ in arrivals if q in sent]) * 1e3
     seqs = [q for q, _, _ in arrivals]
@@ -140,6 +186,14 @@ def main() -> None:
             f"{k} {(cpu1[k][1] - cpu0[k][1]) / (cpu1[k][0] - cpu0[k][0]) * 100:.0f} %" for k in cpu0 if k in cpu1))
     print(f"load average (1 min): {load_before:.2f} before, {load_after:.2f} after ({os.cpu_count()} cores)")
     print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
+    for k in profiles:
+        f = args.profile / f"{k}.txt"
+        if not f.exists():
+            print(f"profile {k}: no samples ({f} missing)")
+            continue
+        print(f"profile {k} ({args.profile_seconds:g} s, own / with callees, share of one core):")
+        for name, own, incl in top_functions(f, args.profile_seconds):
+            print(f"  {100 * own:5.1f} % {100 * incl:5.1f} %  {name}")
 
 
 if __name__ == "__main__":

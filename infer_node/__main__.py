@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="'default' (the shipped model) or a model path (default: default)")
     p.add_argument("--threads", type=int, default=1, metavar="N",
                    help="torch intra-op threads (default 1: the other nodes need the other core)")
+    node_cli.add_payload_arg(p)
     return p
 
 
@@ -30,7 +31,8 @@ def _run(args: argparse.Namespace) -> int:
     est = load_estimator(args.model)
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+        InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period,
+                  payload=args.payload).run(stop)
     return 0
 
 

@@ -13,7 +13,7 @@ import zenoh
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
-from twin.service import defaults, wire
+from twin.service import defaults, wire, zenoh_io
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import RESTART_SILENCE_S, SEQ_WINDOW, Rejects, SeqTracker
 
@@ -51,8 +51,11 @@ class InferNode:
     def __init__(self, session: zenoh.Session, cfg: BearingConfig, estimator: Estimator,
                  bearing_id: str = defaults.BEARING_ID, stats_period: float = 5.0,
                  max_block: int = wire.NODE_MAX_BLOCK, restart_silence: float = RESTART_SILENCE_S,
-                 seq_window: int = SEQ_WINDOW, sample_period: float | None = None):
+                 seq_window: int = SEQ_WINDOW, sample_period: float | None = None, payload: str = defaults.PAYLOAD):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
+        #: format of the published predictions (twin.service.wire.PAYLOAD_FORMATS); state blocks are read in either
+        self.encoding = zenoh_io.payload_encoding(payload)
+        self.binary = payload == "binary"
         self.stats_period = stats_period
         self.max_block = max_block
         #: the stream's sample period when configured (else each stream's first block sets it, see SeqTracker)
@@ -114,7 +117,7 @@ class InferNode:
             pred = self.est.predict(self.cfg, state["ir_pos"], state["ir_vel"], state["or_pos"], state["or_vel"],
                                     state["f_ext"], roller_angles=state["roller_angles"])
             loads, rings = wire.prediction_messages(state, pred, self.est.model_id, sent=time.time())
-            out = wire.encode(loads), wire.encode(rings)
+            out = wire.encode(loads, binary=self.binary), wire.encode(rings, binary=self.binary)
         except (ValueError, RuntimeError) as exc:  # TwinError from the model or the encoder, torch errors
             self.rejects.add("model_error", str(exc))
             return None
@@ -154,8 +157,8 @@ class InferNode:
                 if sample is not None:
                     out = self.handle(sample.payload.to_bytes())
                     if out is not None:
-                        pub_loads.put(out[0])
-                        pub_rings.put(out[1])
+                        pub_loads.put(out[0], encoding=self.encoding)
+                        pub_rings.put(out[1], encoding=self.encoding)
                 if stats_tick.due():
                     st = self.stats()
                     log.info("%d blocks, %d samples, %.0f graphs/s in the model, lag p50 %.1f ms p99 %.1f ms, "

@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = node_cli.node_parser("twin-sim", "Simulate the bearing under a load profile, paced to wall-clock time, "
                                          "and publish state and truth blocks on twin/state/<id>, twin/truth/<id>.")
     node_cli.add_simulator_args(p)
+    node_cli.add_payload_arg(p)
     return p
 
 
@@ -26,7 +27,8 @@ def _run(args: argparse.Namespace) -> int:
     settings = SimSettings(bearing_id=args.bearing_id, profile=args.profile, load=args.load, period_s=args.period,
                            frequency=args.frequency, shaft_speed=args.speed_rpm * RPM, run_up_s=args.run_up,
                            speed=args.speed, block=args.block, duration=args.duration,
-                           stats_period=args.stats_period, wait_subscribers=args.wait_subscribers)
+                           stats_period=args.stats_period, wait_subscribers=args.wait_subscribers,
+                           payload=args.payload)
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         SimNode(session, cfg, settings).run(stop)

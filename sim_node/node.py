@@ -18,7 +18,7 @@ from twin.physics.contact import RPM
 from twin.physics.paper import DEFAULT_LOAD
 from twin.physics.profiles import PROFILES, LoadProfile, shaft_speeds
 from twin.physics.simulator import Simulator, check_dent_resolution
-from twin.service import defaults, wire
+from twin.service import defaults, wire, zenoh_io
 from twin.service.node import NodeRuntime, Ticker
 
 log = logging.getLogger("twin.sim")
@@ -48,6 +48,8 @@ class SimSettings:
     stats_period: float = defaults.STATS_PERIOD
     #: s to wait for a subscriber on state and truth before the first block (0 = start at once)
     wait_subscribers: float = defaults.WAIT_SUBSCRIBERS
+    #: format of the published blocks (twin.service.wire.PAYLOAD_FORMATS)
+    payload: str = defaults.PAYLOAD
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -64,6 +66,8 @@ class SimSettings:
             raise TwinError(f"period must be > 0 s, got {self.period_s}")
         if self.duration is not None and not self.duration > 0:
             raise TwinError(f"duration must be > 0 s, got {self.duration}")
+        if self.payload not in wire.PAYLOAD_FORMATS:
+            raise TwinError(f"payload must be one of {', '.join(wire.PAYLOAD_FORMATS)}, got {self.payload!r}")
         if not self.wait_subscribers >= 0:
             raise TwinError(f"wait_subscribers must be >= 0 s, got {self.wait_subscribers}")
 
@@ -132,6 +136,7 @@ class SimNode:
         bid, n = self.s.bearing_id, self.s.block
         with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth")) as rt:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
+            binary, enc = self.s.payload == "binary", zenoh_io.payload_encoding(self.s.payload)
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)
             log.info("publishing %s blocks of %d samples at %.6g Hz (%s, F0 = %g N, %g rpm%s, speed %g)",
@@ -150,8 +155,8 @@ class SimNode:
                         break
                 now = time.time()
                 state = wire.state_message(bid, self.seq, self.cfg, block, sent=now)
-                pub_state.put(wire.encode(state))
-                pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
+                pub_state.put(wire.encode(state, binary=binary), encoding=enc)
+                pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now), binary=binary), encoding=enc)
                 with self._lock:
                     self.seq += 1
                     self.shaft_speed = float(block.shaft_speed[-1])

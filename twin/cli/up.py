@@ -20,7 +20,7 @@ from typing import Any
 from twin.argtypes import add_bearing_args, forwarded, positive_float, positive_int
 from twin.errors import TwinError
 from twin.service import defaults
-from twin.service.node_cli import LOG_LEVELS, add_simulator_args, bearing_id
+from twin.service.node_cli import LOG_LEVELS, add_payload_arg, add_simulator_args, bearing_id
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
 DRAIN_TIMEOUT = 15.0  # s for the recorder to pair the last blocks after the simulator stopped
@@ -51,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds between summary lines (default 1)")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="warning",
                    help="log level of the nodes (default warning)")
+    add_payload_arg(p)  # passed on to the simulator and the inference node
     sim_actions = add_simulator_args(p)
     for a in sim_actions:
         if a.dest == "speed_rpm":  # the demo turns; twin-sim alone defaults to the stationary bearing
@@ -190,12 +191,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
-        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model))
+        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model, "--payload", args.payload))
         viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else [])]
         twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
         twin.spawn("monitor", _node_cmd("monitor_node", args, ep))
         twin.wait_ready({"infer", "viz", "monitor"}, stop)
-        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args)))
+        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.payload))
         print(f"twin up: nodes ready; streaming {args.sample_rate:g} Hz in blocks of {args.block} at "
               f"{args.speed_rpm:g} rpm (subscribe to twin/roller_loads/{args.bearing_id}, twin/health/"
               f"{args.bearing_id} and twin/alerts/{args.bearing_id} on {ep}); Ctrl-C to stop",

@@ -27,6 +27,9 @@ SINE_FREQUENCY = 2.0
 STATS_PERIOD = 5.0
 #: s the simulator waits for subscribers on state and truth before its first block
 WAIT_SUBSCRIBERS = 10.0
+#: payload format of the published blocks (twin.service.wire.PAYLOAD_FORMATS): JSON, which any client reads; "binary"
+#: (raw little-endian arrays behind a JSON header) is the option for the twin's own streams at high rates
+PAYLOAD = "json"
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
 #: model the inference node serves

@@ -81,6 +81,14 @@ def add_simulator_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
     return acts
 
 
+def add_payload_arg(p: argparse.ArgumentParser) -> argparse.Action:
+    """--payload json|binary: the format of the blocks a node publishes (receivers read both)."""
+    return p.add_argument("--payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
+                          help=f"format of the published blocks: json (any client reads it) or binary (raw "
+                               f"little-endian arrays behind a JSON header, Zenoh encoding {wire.BINARY_ENCODING}); "
+                               f"every node reads both (default {defaults.PAYLOAD})")
+
+
 def bearing_config(args: argparse.Namespace) -> BearingConfig:
     """The node's BearingConfig from --config, --rollers and --clearance."""
     return bearing_from_args(args)

@@ -35,6 +35,17 @@ Health and alerts are documents, not sample blocks: they are defined here as JSO
 :func:`check_document` enforces: types, enums, bounds, lengths, required and no extra fields) and
 validated as strictly as the blocks (:func:`encode_document`, :func:`decode_document`).
 
+Binary payloads (``encode(msg, binary=True)``, the nodes' ``--payload binary``): the same fields, names,
+units and validation, with the arrays as raw little-endian float64 instead of JSON lists, declared with
+the Zenoh encoding :data:`BINARY_ENCODING`. Layout: the 4 bytes :data:`BINARY_MAGIC`, a little-endian
+uint32 ``H``, ``H`` bytes of a JSON header (the JSON message's fields without the arrays, plus
+``"arrays"``: each array's name and shape in the kind's order, e.g. ``[["ir_pos", [n, 2]], ...]``,
+space-padded so the data starts 8-byte aligned), then the arrays' data back to back, C order.
+:func:`decode` takes either form (a JSON payload cannot start with the magic); a binary payload whose
+header or byte count disagrees with its shapes is rejected (``malformed_json`` for the header,
+``bad_shape`` for the sizes), and NaN/inf in its data is ``non_finite`` as in JSON. JSON stays the
+default for everything published, so outside clients need nothing but a JSON parser.
+
 Decoding never trusts the sender: a bad payload raises :class:`WireError` whose ``reason`` names
 the class of fault, so a node can count rejects per reason and carry on (counting and sequence
 tracking live in :mod:`twin.service.stream`; the JSON Schema files in ``twin/schemas/`` are
@@ -46,6 +57,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,6 +73,12 @@ PREDICTION_KINDS = ("roller_loads", "ring_forces")
 #: version of the whole contract: every schema id ends in ``.v<VERSION>``
 VERSION = 2
 ENCODING = "application/json"
+#: the binary payload option (see the module docstring): first 4 bytes, Zenoh encoding, payload formats
+BINARY_MAGIC = b"TWB1"
+BINARY_ENCODING = "application/octet-stream;twin.binary.v1"
+PAYLOAD_FORMATS = ("json", "binary")
+#: bytes before a binary payload's header: the magic and the uint32 header length
+_BINARY_PREFIX = 8
 #: largest accepted payload; bigger messages are rejected before parsing (memory safety)
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
 MAX_BLOCK_SAMPLES = 10_000
@@ -416,8 +434,9 @@ def validate(msg: Message, n_rollers: int | None = None, bearing_id: str | None 
 
 
 # -- encode / decode -------------------------------------------------------------------
-def encode(msg: Message) -> bytes:
-    """Validate and serialise to JSON bytes; raise WireError rather than send a bad message."""
+def encode(msg: Message, binary: bool = False) -> bytes:
+    """Validate and serialise to JSON bytes (``binary``: the binary layout of the module docstring); raise
+    WireError rather than send a bad message."""
     validate(msg)
     doc: dict[str, Any] = {"schema": schema_id(msg.kind), "bearing_id": msg.bearing_id, "seq": int(msg.seq),
                            "t0": float(msg.t0), "dt": float(msg.dt), "n": int(msg.n)}
@@ -425,11 +444,71 @@ def encode(msg: Message) -> bytes:
         doc["sent"] = float(msg.sent)
     if msg.model is not None:
         doc["model"] = msg.model
+    if binary:
+        return _pack_binary(doc, [(k, msg.arrays[k]) for k in ARRAYS[msg.kind]])
     doc.update(msg.arrays)
     data = orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
     if len(data) > MAX_PAYLOAD_BYTES:
         raise WireError("oversized", f"{len(data)} bytes > {MAX_PAYLOAD_BYTES}; publish smaller blocks")
     return data
+
+
+def _pack_binary(header: dict[str, Any], arrays: list[tuple[str, np.ndarray]]) -> bytes:
+    """The binary payload of a header and its (validated, float64) arrays."""
+    header = {**header, "arrays": [[k, list(a.shape)] for k, a in arrays]}
+    head = orjson.dumps(header)
+    head += b" " * ((-(len(head) + _BINARY_PREFIX)) % 8)
+    data = b"".join([BINARY_MAGIC, struct.pack("<I", len(head)), head,
+                     *(np.ascontiguousarray(a, dtype="<f8").tobytes() for _, a in arrays)])
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError("oversized", f"{len(data)} bytes > {MAX_PAYLOAD_BYTES}; publish smaller blocks")
+    return data
+
+
+def is_binary(payload: bytes | bytearray | memoryview | str) -> bool:
+    """Whether ``payload`` is in the binary layout (starts with :data:`BINARY_MAGIC`)."""
+    return not isinstance(payload, str) and bytes(payload[:len(BINARY_MAGIC)]) == BINARY_MAGIC
+
+
+def _parse_binary(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+    """The message fields of a binary payload, its arrays as float64 numpy arrays (checked as JSON ones are)."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+    if len(payload) < _BINARY_PREFIX:
+        raise WireError("malformed_json", f"binary payload of {len(payload)} bytes has no header")
+    (size,) = struct.unpack_from("<I", payload, len(BINARY_MAGIC))
+    start = _BINARY_PREFIX + size
+    if start > len(payload):
+        raise WireError("malformed_json", f"binary header of {size} bytes runs past the {len(payload)}-byte payload")
+    try:
+        doc = orjson.loads(bytes(payload[_BINARY_PREFIX:start]))
+    except orjson.JSONDecodeError as exc:
+        raise WireError("malformed_json", f"binary header: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise WireError("malformed_json", f"binary header must be a JSON object, got {type(doc).__name__}")
+    layout = doc.pop("arrays", None)
+    if not isinstance(layout, list):
+        raise WireError("bad_field", "binary header lacks its 'arrays' list of [name, shape]")
+    shapes: list[tuple[str, tuple[int, ...]]] = []
+    for item in layout:
+        ok = (isinstance(item, list) and len(item) == 2 and isinstance(item[0], str) and isinstance(item[1], list)
+              and 1 <= len(item[1]) <= 3
+              and all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= MAX_PAYLOAD_BYTES for d in item[1]))
+        if not ok:
+            raise WireError("bad_field", f"binary header: arrays entry {item!r} is not [name, shape of 1-3 sizes]")
+        if item[0] in doc or any(item[0] == k for k, _ in shapes):
+            raise WireError("bad_field", f"binary header: field {item[0]!r} given twice")
+        shapes.append((item[0], tuple(item[1])))
+    need = 8 * sum(math.prod(sh) for _, sh in shapes)
+    if need != len(payload) - start:
+        raise WireError("bad_shape", f"binary payload carries {len(payload) - start} bytes of array data, its "
+                                     f"shapes need {need}")
+    off = start
+    for name, sh in shapes:
+        count = math.prod(sh)
+        doc[name] = np.frombuffer(payload, dtype="<f8", count=count, offset=off).astype(np.float64).reshape(sh)
+        off += 8 * count
+    return doc
 
 
 def _parse(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:
@@ -456,9 +535,9 @@ def decode(payload: bytes | bytearray | memoryview | str, *, kind: str | None = 
 
     ``kind`` (from the key expression) must match the schema; ``n_rollers``, ``bearing_id`` and ``dt`` (the sample
     period), when given, must match the receiver's configuration; ``max_n`` is the receiver's block limit
-    (see :func:`validate`).
+    (see :func:`validate`). JSON and binary payloads (:func:`is_binary`) are both accepted.
     """
-    doc = _parse(payload)
+    doc = _parse_binary(payload) if is_binary(payload) else _parse(payload)
     schema = doc.get("schema")
     got_kind = _KIND_OF_SCHEMA.get(schema) if isinstance(schema, str) else None
     if got_kind is None:

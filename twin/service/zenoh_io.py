@@ -123,6 +123,13 @@ def reliable_publisher(session: zenoh.Session, key_expr: str) -> zenoh.Publisher
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+def payload_encoding(payload_format: str) -> zenoh.Encoding:
+    """The Zenoh encoding of a block published as ``payload_format`` (one of wire.PAYLOAD_FORMATS)."""
+    if payload_format not in wire.PAYLOAD_FORMATS:
+        raise TwinError(f"unknown payload format {payload_format!r}; choose one of {', '.join(wire.PAYLOAD_FORMATS)}")
+    return zenoh.Encoding(wire.BINARY_ENCODING) if payload_format == "binary" else zenoh.Encoding.APPLICATION_JSON
+
+
 class Inbox:
     """A subscription drained by polling, so a node's loop can also watch its stop flag.
 
