@@ -8,7 +8,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from twin.service import node_cli, zenoh_io
+from twin.service import defaults, node_cli, zenoh_io
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--spawn", action="store_true", help="also start a local Rerun viewer and stream to it")
+    node_cli.add_recorder_rate_args(p)
     return p
 
 
@@ -39,7 +40,8 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
-                            spawn=args.spawn)
+                            spawn=args.spawn, series_rate=args.series_rate, draw_rate=args.draw_rate,
+                            flush_s=defaults.RECORD_FLUSH)
         RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
     return 0
 

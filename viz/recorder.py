@@ -1,9 +1,16 @@
 """Rerun recording of the live twin: truth versus GNN per roller, ring forces and their residual, the
 error, the external load, ring displacements, cage rotation and a 2D drawing of the turning bearing.
 
-Everything is logged on the ``sim_time`` timeline (simulated seconds, as a duration) with one
-``send_columns`` call per entity and block, never one log call per value; the drawing takes one
-``log`` per entity and block (the block's last sample). Truth and predictions are paired by ``seq``
+Everything is logged on the ``sim_time`` timeline (simulated seconds, as a duration) with batched
+``send_columns`` calls, never one log call per value: each series collects its blocks and goes out as
+one column batch per entity every ``flush_s`` seconds of stream time (and on :meth:`Recorder.close`);
+the drawing takes one ``log`` per entity and drawn block (the block's last sample).
+
+Rates (see :meth:`Recorder.__init__`, ``twin-viz --series-rate / --draw-rate``): the per-roller loads,
+ring forces, state and error series can be decimated to at most ``series_rate`` samples per stream
+second (every k-th sample, counted from the start of the stream), and the drawing to at most
+``draw_rate`` frames per stream second; the ring-force residuals (what a diagnosis reads) and the
+monitor's health documents always keep every sample. Truth and predictions are paired by ``seq``
 (and by stream restart) to log the percent error and the ring-force residual; gaps, duplicates and
 blocks that never found their partner are counted, so nothing goes missing silently.
 
@@ -51,6 +58,8 @@ log = logging.getLogger("twin.viz")
 TIMELINE = "sim_time"
 #: blocks kept waiting for their partner before they are counted unpaired
 MAX_PENDING = 512
+#: default s of stream time a series collects before it is sent as one column batch
+FLUSH_S = 0.25
 #: truth: a thin blue line, drawn over the GNN's wide translucent orange band (Rerun draws ``pred`` before
 #: ``truth``), so both stay visible where they coincide; mid-tone colours read on dark and light themes (RGBA)
 TRUTH_COLOR = (30, 90, 220, 255)
@@ -227,10 +236,23 @@ class Recorder:
     """Turns decoded messages into Rerun columns; :meth:`close` flushes the file."""
 
     def __init__(self, cfg: BearingConfig, bearing_id: str, path: Path | None, viewer: str | None = None,
-                 spawn: bool = False, q_range: float | None = None, restart_silence: float = RESTART_SILENCE_S):
+                 spawn: bool = False, q_range: float | None = None, restart_silence: float = RESTART_SILENCE_S,
+                 series_rate: float | None = None, draw_rate: float | None = None, flush_s: float = FLUSH_S):
+        """``series_rate`` (Hz): the decimated series keep at most this many samples per stream second (None or
+        0: every sample); ``draw_rate`` (Hz): at most this many drawings per stream second (None or 0: one per
+        block); ``flush_s``: stream seconds a series collects before it is sent (0: every block at once)."""
         if path is None and viewer is None and not spawn:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
+        for name, v in (("series_rate", series_rate), ("draw_rate", draw_rate), ("flush_s", flush_s)):
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         self.cfg, self.bearing_id = cfg, bearing_id
+        self.series_rate, self.draw_rate, self.flush_s = series_rate or None, draw_rate or None, float(flush_s)
+        #: series waiting to be sent: entity -> (times, values) of each block
+        self._columns: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        self._columns_t0: float | None = None  # stream time of the oldest waiting sample
+        self._last_drawing_t = -math.inf
+        self.column_batches = 0  # send_columns calls
         #: the drawing's colour scale, 0..q_range N (fixed for the whole recording)
         self.q_range = load_range(cfg) if q_range is None else float(q_range)
         self.rec = rr.RecordingStream("bearing-twin")
@@ -341,11 +363,38 @@ class Recorder:
 
     # -- per block ------------------------------------------------------------------
     def _series(self, entity: str, t: np.ndarray, values: np.ndarray) -> None:
-        """One column batch: ``values`` (n,) or (n, k) at simulated times ``t`` (s)."""
-        cols = rr.Scalars.columns(scalars=values)
-        if values.ndim == 2:
-            cols = cols.partition([values.shape[1]] * values.shape[0])
-        self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=cols)
+        """Queue ``values`` (n,) or (n, k) at simulated times ``t`` (s) for ``entity``'s next column batch."""
+        if len(t) == 0:
+            return
+        ts, vs = self._columns.setdefault(entity, ([], []))
+        ts.append(np.asarray(t, dtype=np.float64))
+        vs.append(np.asarray(values, dtype=np.float64))
+        if self._columns_t0 is None:
+            self._columns_t0 = float(t[0])
+        if float(t[-1]) - self._columns_t0 >= self.flush_s:
+            self.flush_columns()
+
+    def flush_columns(self) -> None:
+        """Send every queued series as one ``send_columns`` batch per entity."""
+        for entity, (ts, vs) in self._columns.items():
+            t, values = np.concatenate(ts), np.concatenate(vs)
+            cols = rr.Scalars.columns(scalars=values)
+            if values.ndim == 2:
+                cols = cols.partition([values.shape[1]] * values.shape[0])
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=cols)
+            self.column_batches += 1
+        self._columns.clear()
+        self._columns_t0 = None
+
+    def _decimation(self, msg: wire.Message) -> np.ndarray | slice:
+        """Which samples of ``msg`` the decimated series keep: every k-th of the stream (k = sample rate over
+        ``series_rate``, rounded; sample index from t0 / dt), or all of them."""
+        if self.series_rate is None:
+            return slice(None)
+        k = max(1, round(1.0 / (msg.dt * self.series_rate)))
+        if k == 1:
+            return slice(None)
+        return (round(msg.t0 / msg.dt) + np.arange(msg.n)) % k == 0
 
     def add(self, msg: wire.Message) -> None:
         """Log one validated message (any kind) of this bearing."""
@@ -369,36 +418,42 @@ class Recorder:
         t = msg.times + self._epochs[epoch]
         self._t_end = max(self._t_end, float(t[-1]) + msg.dt)
         key = (epoch, msg.seq)
+        keep = self._decimation(msg)
+        td = t[keep]
         if msg.kind == "state":
-            self._state(msg, t, key)
+            self._state(msg, td, key, keep)
         elif msg.kind == "truth":
+            q = msg["roller_loads"][keep]
             for j in range(msg.n_rollers or 0):
-                self._series(f"{roller_entity(j)}/truth", t, msg["roller_loads"][:, j])
-            self._series("rings/inner/truth", t, msg["ir_force"])
-            self._series("rings/outer/truth", t, msg["or_force"])
+                self._series(f"{roller_entity(j)}/truth", td, q[:, j])
+            self._series("rings/inner/truth", td, msg["ir_force"][keep])
+            self._series("rings/outer/truth", td, msg["or_force"][keep])
         elif msg.kind == "roller_loads":
+            q = msg["roller_loads"][keep]
             for j in range(msg.n_rollers or 0):
-                self._series(f"{roller_entity(j)}/pred", t, msg["roller_loads"][:, j])
+                self._series(f"{roller_entity(j)}/pred", td, q[:, j])
             self._keep(self._draw_loads, key, (msg["roller_loads"][-1], float(t[-1])))
             self._draw_if_ready(key)
         else:
-            self._series("rings/inner/pred", t, msg["ir_force"])
-            self._series("rings/outer/pred", t, msg["or_force"])
+            self._series("rings/inner/pred", td, msg["ir_force"][keep])
+            self._series("rings/outer/pred", td, msg["or_force"][keep])
         self.counts[msg.kind] += 1
         if msg.kind != "state":
-            self._pair(msg, key, t)
+            self._pair(msg, key, t, keep)
 
-    def _state(self, msg: wire.Message, t: np.ndarray, key: tuple[int, int]) -> None:
-        """External load, ring displacements, cage angle and shaft speed (when sent); the drawing's angles."""
-        self._series("state/f_ext", t, msg["f_ext"])
-        self._series("state/ir_pos_um", t, msg["ir_pos"] * 1e6)
-        self._series("state/or_pos_um", t, msg["or_pos"] * 1e6)
+    def _state(self, msg: wire.Message, t: np.ndarray, key: tuple[int, int], keep: np.ndarray | slice) -> None:
+        """External load, ring displacements, cage angle and shaft speed (when sent) at the kept samples ``keep``
+        (times ``t``); the drawing's angles."""
+        self._series("state/f_ext", t, msg["f_ext"][keep])
+        self._series("state/ir_pos_um", t, msg["ir_pos"][keep] * 1e6)
+        self._series("state/or_pos_um", t, msg["or_pos"][keep] * 1e6)
         cage = msg.arrays.get("cage_angle")
         if cage is not None:
-            self._series("state/cage_angle_deg", t, np.mod(np.degrees(np.asarray(cage, dtype=np.float64)), 360.0))
+            self._series("state/cage_angle_deg", t,
+                         np.mod(np.degrees(np.asarray(cage, dtype=np.float64)[keep]), 360.0))
         speed = msg.arrays.get("shaft_speed")
         if speed is not None:
-            self._series("state/shaft_speed_rpm", t, np.asarray(speed, dtype=np.float64) * (30.0 / np.pi))
+            self._series("state/shaft_speed_rpm", t, np.asarray(speed, dtype=np.float64)[keep] * (30.0 / np.pi))
         ang = np.asarray(msg.arrays.get("roller_angles", self._fixed_angles), dtype=np.float64)
         ang = ang[-1] if ang.ndim == 2 else ang  # v2: per sample, the block's last; v1: the fixed angles
         if ang.shape != self._fixed_angles.shape:
@@ -418,6 +473,9 @@ class Recorder:
         if key in self._draw_state and key in self._draw_loads:
             ang, f_ext = self._draw_state.pop(key)
             q, t = self._draw_loads.pop(key)
+            if self.draw_rate is not None and 0 <= t - self._last_drawing_t < 1.0 / self.draw_rate:
+                return  # at most draw_rate drawings per stream second (a restart's earlier t draws at once)
+            self._last_drawing_t = t
             self._drawing(ang, q, f_ext, t)
 
     def _drawing(self, ang: np.ndarray, q: np.ndarray, f_ext: np.ndarray, t: float) -> None:
@@ -453,7 +511,7 @@ class Recorder:
                                                         show_labels=True, draw_order=35.0))
         self.drawings += 1
 
-    def _pair(self, msg: wire.Message, key: tuple[int, int], t: np.ndarray) -> None:
+    def _pair(self, msg: wire.Message, key: tuple[int, int], t: np.ndarray, keep: np.ndarray | slice) -> None:
         pend = self._pending
         pend[msg.kind][key] = msg
         for kind, d in pend.items():
@@ -467,7 +525,7 @@ class Recorder:
         for d in pend.values():
             del d[key]
         self.paired += 1
-        self._errors(truth["roller_loads"], loads["roller_loads"], t)
+        self._errors(truth["roller_loads"][keep], loads["roller_loads"][keep], t[keep])
         self._series("residual/inner", t, truth["ir_force"] - rings["ir_force"])
         self._series("residual/outer", t, truth["or_force"] - rings["or_force"])
 
@@ -566,7 +624,7 @@ class Recorder:
                 "missed_blocks": {k: t.missed for k, t in self.trackers.items()},
                 "duplicates": self.duplicates, "seq_rejected": dict(self.seq_rejects.counts),
                 "restarts": self.trackers["state"].restarts,
-                "drawings": self.drawings, "documents": dict(self.documents),
+                "drawings": self.drawings, "documents": dict(self.documents), "column_batches": self.column_batches,
                 "error_median_loaded_pct": self.last_error_pct, "path": str(self.path) if self.path else None}
 
     def close(self) -> None:
@@ -574,5 +632,6 @@ class Recorder:
         waiting = sum(len(v) for v in self._pending.values())
         if waiting:
             log.warning("%d block(s) still waiting for a partner at shutdown", waiting)
+        self.flush_columns()
         self.rec.flush()
         self.rec.disconnect()

@@ -20,7 +20,7 @@ from typing import Any
 from twin.argtypes import add_bearing_args, forwarded, positive_float, positive_int
 from twin.errors import TwinError
 from twin.service import defaults
-from twin.service.node_cli import LOG_LEVELS, add_payload_arg, add_simulator_args, bearing_id
+from twin.service.node_cli import LOG_LEVELS, add_payload_arg, add_recorder_rate_args, add_simulator_args, bearing_id
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
 DRAIN_TIMEOUT = 15.0  # s for the recorder to pair the last blocks after the simulator stopped
@@ -52,11 +52,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-level", choices=LOG_LEVELS, default="warning",
                    help="log level of the nodes (default warning)")
     add_payload_arg(p)  # passed on to the simulator and the inference node
+    recorder_actions = add_recorder_rate_args(p)  # passed on to the recorder
     sim_actions = add_simulator_args(p)
     for a in sim_actions:
         if a.dest == "speed_rpm":  # the demo turns; twin-sim alone defaults to the stationary bearing
             a.default = defaults.DEMO_SPEED_RPM
-    p.set_defaults(func=run, bearing_actions=add_bearing_args(p), simulator_actions=sim_actions)
+    p.set_defaults(func=run, bearing_actions=add_bearing_args(p), simulator_actions=sim_actions,
+                   recorder_actions=recorder_actions)
 
 
 def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
@@ -192,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
         twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model, "--payload", args.payload))
-        viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else [])]
+        viz_extra = ["--record", str(args.record), *(["--spawn"] if args.viewer else []),
+                     *forwarded(args, args.recorder_actions)]
         twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
         twin.spawn("monitor", _node_cmd("monitor_node", args, ep))
         twin.wait_ready({"infer", "viz", "monitor"}, stop)

@@ -32,6 +32,12 @@ WAIT_SUBSCRIBERS = 10.0
 PAYLOAD = "json"
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
+#: the recorder's rates (Hz of stream time): the per-roller loads, ring forces, state and error series keep at most
+#: RECORD_SERIES_RATE samples per second (every 10th at 10 kHz; the residuals keep every sample), the drawing at most
+#: RECORD_DRAW_RATE frames per second; each series goes out as one column batch per RECORD_FLUSH s of stream
+RECORD_SERIES_RATE = 1000.0
+RECORD_DRAW_RATE = 25.0
+RECORD_FLUSH = 0.25
 #: model the inference node serves
 MODEL = "default"
 #: the monitor node (twin-monitor): sliding window and health period (s of stream time), the s0 alert limit (ISO 76

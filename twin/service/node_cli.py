@@ -89,6 +89,19 @@ def add_payload_arg(p: argparse.ArgumentParser) -> argparse.Action:
                                f"every node reads both (default {defaults.PAYLOAD})")
 
 
+def add_recorder_rate_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The recorder's --series-rate and --draw-rate; returns their actions (``twin up`` forwards them)."""
+    return [
+        p.add_argument("--series-rate", type=nonneg_float, default=defaults.RECORD_SERIES_RATE, metavar="HZ",
+                       help="record the per-roller loads, ring forces, state and error at most HZ samples per stream "
+                            "second (every k-th sample; the ring-force residuals always keep every sample; 0 = every "
+                            f"sample; default {defaults.RECORD_SERIES_RATE:g})"),
+        p.add_argument("--draw-rate", type=nonneg_float, default=defaults.RECORD_DRAW_RATE, metavar="HZ",
+                       help=f"at most HZ bearing drawings per stream second (0 = one per block; default "
+                            f"{defaults.RECORD_DRAW_RATE:g})"),
+    ]
+
+
 def bearing_config(args: argparse.Namespace) -> BearingConfig:
     """The node's BearingConfig from --config, --rollers and --clearance."""
     return bearing_from_args(args)

@@ -1,0 +1,88 @@
+"""The recorder at high stream rates: decimated series, the full-rate residual, the drawing's rate, batched columns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_recorder import N, chunks, loads_under, messages, scalars
+
+from twin.config import BearingConfig
+from viz import __main__ as viz_main
+from viz.recorder import Recorder, roller_entity
+
+CFG10K = BearingConfig(sample_period=1e-4, integrator_step=2e-6)  # 10 kHz, blocks of N = 10 samples (1 ms)
+
+
+def record(tmp_path, cfg: BearingConfig, blocks: int, name: str = "r.rrd", **kw) -> tuple:
+    """Every message of ``blocks`` turning blocks into a Recorder(**kw); returns (path, recorder)."""
+    rec = Recorder(cfg, "b0", tmp_path / name, **kw)
+    for s in range(blocks):
+        for m in messages(cfg, s, loads_under(cfg, cfg.roller_angles() + 0.01 * s, 3000.0 + s), cage=0.01 * s,
+                          speed=300.0):
+            rec.add(m)
+    rec.close()
+    return tmp_path / name, rec
+
+
+def test_series_are_decimated_and_the_residual_keeps_every_sample(tmp_path):
+    """series_rate 1 kHz on a 10 kHz stream: the rollers, rings, state and error keep every 10th sample of the stream
+    (0, 1, 2, 3 ms), with that sample's value; the ring-force residuals keep all 40."""
+    path, rec = record(tmp_path, CFG10K, 4, series_rate=1000.0)
+    kept = np.array([0.0, 1e-3, 2e-3, 3e-3])
+    for entity in (f"{roller_entity(8)}/truth", f"{roller_entity(8)}/pred", "rings/outer/truth", "rings/inner/pred",
+                   "state/f_ext", "state/cage_angle_deg", "state/shaft_speed_rpm", "error/median_loaded_pct"):
+        t, _ = scalars(path, entity)
+        np.testing.assert_allclose(t, kept, atol=1e-12, err_msg=entity)
+    t, q = scalars(path, f"{roller_entity(8)}/pred")
+    q_top = [loads_under(CFG10K, CFG10K.roller_angles() + 0.01 * s, 3000.0 + s)[8] for s in range(4)]
+    np.testing.assert_allclose(q.ravel(), q_top)  # each block's own sample, not a neighbour's
+    for entity in ("residual/inner", "residual/outer"):
+        t, r = scalars(path, entity)
+        np.testing.assert_allclose(t, np.arange(4 * N) * 1e-4, atol=1e-12)
+        assert r.shape == (4 * N, 2)
+    assert rec.paired == 4
+
+
+def test_series_rate_at_or_above_the_stream_keeps_everything(tmp_path):
+    """A series rate of the stream's own rate (or none) keeps every sample."""
+    for rate in (10_000.0, None):
+        path, _ = record(tmp_path, CFG10K, 2, name=f"{rate}.rrd", series_rate=rate)
+        assert len(scalars(path, f"{roller_entity(0)}/truth")[0]) == 2 * N
+
+
+def test_drawing_rate_is_limited_in_stream_time(tmp_path):
+    """draw_rate 300 Hz over ten 1-ms blocks: drawn at the blocks ending 0.9, 4.9 and 8.9 ms; without it every block."""
+    _, rec = record(tmp_path, CFG10K, 10, draw_rate=300.0)
+    assert rec.drawings == 3 and rec.paired == 10
+    _, rec = record(tmp_path, CFG10K, 10, name="all.rrd")
+    assert rec.drawings == 10
+
+
+def test_series_are_sent_in_batches(tmp_path):
+    """30 blocks of 10 ms: one column batch per entity per 0.25 s of stream (2 chunks, every row), or per block with
+    flush_s 0."""
+    cfg = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
+    path, rec = record(tmp_path, cfg, 30, flush_s=0.25)
+    entity = f"{roller_entity(3)}/truth"
+    assert len([c for c in chunks(path, entity) if not c.is_static]) == 2
+    np.testing.assert_allclose(scalars(path, entity)[0], np.arange(30 * N) * 1e-3, atol=1e-12)
+    batched = rec.column_batches
+    path, rec = record(tmp_path, cfg, 30, name="each.rrd", flush_s=0.0)
+    assert len([c for c in chunks(path, entity) if not c.is_static]) == 30
+    assert rec.column_batches > 10 * batched
+
+
+def test_rate_flags(capsys):
+    """twin-viz takes --series-rate and --draw-rate (defaults from twin.service.defaults); bad values exit 2; the
+    Recorder refuses negative rates."""
+    from twin.service import defaults
+
+    args = viz_main.build_parser().parse_args([])
+    assert (args.series_rate, args.draw_rate) == (defaults.RECORD_SERIES_RATE, defaults.RECORD_DRAW_RATE)
+    assert viz_main.build_parser().parse_args(["--series-rate", "0", "--draw-rate", "10"]).draw_rate == 10.0
+    for bad in (["--series-rate", "-1"], ["--draw-rate", "nan"]):
+        with pytest.raises(SystemExit) as info:
+            viz_main.build_parser().parse_args(bad)
+        assert info.value.code == 2
+    with pytest.raises(ValueError, match="series_rate"):
+        Recorder(CFG10K, "b0", None, spawn=False, viewer="rerun+http://127.0.0.1:1/proxy", series_rate=-1.0)
