@@ -99,6 +99,12 @@ class PairedBlock:
     roller_loads: np.ndarray  # (n, Z) N, the twin's
     residual: np.ndarray  # (n, 2) N, measured - estimated outer-ring net force
     model: str | None
+    #: per-sample indicators, computed once when the block enters the window (each health evaluation reads them
+    #: over a window of several blocks, and windows overlap): largest contact pressure (Pa), radial load (N), load
+    #: zone extent (rad), each (n,)
+    p_max: np.ndarray | None = None
+    radial_load: np.ndarray | None = None
+    load_zone: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -182,8 +188,10 @@ class Monitor:
         need = max(1, round(self.s.window_s / b.dt))
         while self._window_n - self._window[0].n >= need:
             self._window_n -= self._window.popleft().n
-        self.life += ind.life_consumed(self.cfg, ind.radial_load(self.cfg, b.roller_loads, b.roller_angles),
-                                       b.shaft_speed, b.dt)
+        b.p_max = ind.max_contact_pressure(self.cfg, b.roller_loads)
+        b.radial_load = ind.radial_load(self.cfg, b.roller_loads, b.roller_angles)
+        b.load_zone = ind.load_zone(self.cfg, b.roller_loads, b.roller_angles)[0]
+        self.life += ind.life_consumed(self.cfg, b.radial_load, b.shaft_speed, b.dt)
         self.stream_time += b.n * b.dt
         t_end = b.t0 + b.n * b.dt
         if self._next_eval is None:
@@ -198,9 +206,11 @@ class Monitor:
 
     # -- evaluation ------------------------------------------------------------------
     def window_arrays(self) -> dict[str, np.ndarray]:
-        """The window's samples, concatenated: shaft_speed, cage_angle, roller_angles, roller_loads, residual."""
+        """The window's samples, concatenated: shaft_speed, cage_angle, roller_angles, roller_loads, residual and the
+        per-sample indicators p_max, radial_load, load_zone."""
         w = list(self._window)
-        names = ("shaft_speed", "cage_angle", "roller_angles", "roller_loads", "residual")
+        names = ("shaft_speed", "cage_angle", "roller_angles", "roller_loads", "residual", "p_max", "radial_load",
+                 "load_zone")
         return {k: np.concatenate([getattr(b, k) for b in w]) for k in names}
 
     def evaluate(self) -> dict[str, Any]:
@@ -211,10 +221,9 @@ class Monitor:
         dt = last.dt
         n = len(a["shaft_speed"])
         fs = 1.0 / dt
-        p_max = ind.max_contact_pressure(cfg, a["roller_loads"])
+        p_max = a["p_max"]
         s0 = float(np.min(ind.static_safety_factor(p_max)))
-        load = ind.radial_load(cfg, a["roller_loads"], a["roller_angles"])
-        zone, _ = ind.load_zone(cfg, a["roller_loads"], a["roller_angles"])
+        load, zone = a["radial_load"], a["load_zone"]
         mean_load = float(np.mean(load))
         mean_w = float(np.mean(a["shaft_speed"]))
         mean_hz = mean_w / (2 * math.pi)
