@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import queue
 import re
 import signal
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,27 +131,37 @@ def payload_encoding(payload_format: str) -> zenoh.Encoding:
 
 
 class Inbox:
-    """A subscription drained by polling, so a node's loop can also watch its stop flag.
+    """A subscription read with a timeout, so a node's loop can also watch its stop flag.
 
-    The FIFO channel blocks Zenoh's receive side when full, which propagates back-pressure to
-    BLOCK publishers instead of dropping samples.
+    Zenoh's callback puts each sample into a bounded queue; :meth:`get` waits on it without polling
+    (an idle polling loop cost a few per cent of a core per node, and up to its sleep in latency). A
+    full queue blocks Zenoh's receive side, which propagates back-pressure to BLOCK publishers
+    instead of dropping samples.
     """
 
-    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, idle_sleep: float = 0.0005):
-        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
-        self._idle = idle_sleep
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096):
+        self._queue: queue.Queue[zenoh.Sample] = queue.Queue(maxsize=capacity)
+        self._closed = False
+        self._sub = session.declare_subscriber(key_expr, self._put)
+
+    def _put(self, sample: zenoh.Sample) -> None:
+        while not self._closed:  # a full queue waits for the reader, but never past close()
+            try:
+                self._queue.put(sample, timeout=0.1)
+                return
+            except queue.Full:
+                continue
 
     def get(self, timeout: float) -> zenoh.Sample | None:
         """Next sample, or None after ``timeout`` seconds without one."""
-        deadline = time.monotonic() + timeout
-        while True:
-            s = self._sub.try_recv()
-            if s is not None or time.monotonic() >= deadline:
-                return s
-            time.sleep(self._idle)
+        try:
+            return self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return None
 
     def close(self) -> None:
         """Undeclare the subscription."""
+        self._closed = True
         self._sub.undeclare()
 
 
