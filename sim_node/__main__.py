@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from sim_node.node import SimNode, SimSettings
 from twin.physics.contact import RPM
-from twin.service import node_cli, zenoh_io
+from twin.service import node_cli, wire, zenoh_io
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,7 +18,19 @@ def build_parser() -> argparse.ArgumentParser:
                                          "and publish state and truth blocks on twin/state/<id>, twin/truth/<id>.")
     node_cli.add_simulator_args(p)
     node_cli.add_payload_arg(p)
+    p.add_argument("--wait-nodes", type=node_list, default=(), metavar="NODE,...",
+                   help=f"before the first block, also wait (up to --wait-subscribers s) until these nodes' "
+                        f"liveliness tokens are visible, e.g. infer,viz,monitor (of {','.join(wire.NODES)})")
     return p
+
+
+def node_list(text: str) -> tuple[str, ...]:
+    """argparse type: comma-separated node names of twin.service.wire.NODES."""
+    names = tuple(x for x in text.split(",") if x)
+    bad = [x for x in names if x not in wire.NODES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"not node names (choose from {','.join(wire.NODES)}): {text!r}")
+    return names
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -28,7 +40,7 @@ def _run(args: argparse.Namespace) -> int:
                            frequency=args.frequency, shaft_speed=args.speed_rpm * RPM, run_up_s=args.run_up,
                            speed=args.speed, block=args.block, duration=args.duration,
                            stats_period=args.stats_period, wait_subscribers=args.wait_subscribers,
-                           payload=args.payload)
+                           payload=args.payload, wait_nodes=args.wait_nodes)
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         SimNode(session, cfg, settings).run(stop)

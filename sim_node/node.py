@@ -22,6 +22,8 @@ from twin.service import defaults, wire, zenoh_io
 from twin.service.node import NodeRuntime, Ticker
 
 log = logging.getLogger("twin.sim")
+#: s between the simulator's looks for the liveliness tokens of ``SimSettings.wait_nodes``
+NODE_POLL = 0.05
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,9 @@ class SimSettings:
     wait_subscribers: float = defaults.WAIT_SUBSCRIBERS
     #: format of the published blocks (twin.service.wire.PAYLOAD_FORMATS)
     payload: str = defaults.PAYLOAD
+    #: nodes (of twin.service.wire.NODES) whose liveliness tokens must be visible before the first block, within
+    #: ``wait_subscribers`` s (``twin up`` starts every process at once and lets the simulator wait for the others)
+    wait_nodes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -68,6 +73,9 @@ class SimSettings:
             raise TwinError(f"duration must be > 0 s, got {self.duration}")
         if self.payload not in wire.PAYLOAD_FORMATS:
             raise TwinError(f"payload must be one of {', '.join(wire.PAYLOAD_FORMATS)}, got {self.payload!r}")
+        unknown = sorted(set(self.wait_nodes) - set(wire.NODES))
+        if unknown:
+            raise TwinError(f"wait_nodes: unknown node(s) {', '.join(unknown)}; choose from {', '.join(wire.NODES)}")
         if not self.wait_subscribers >= 0:
             raise TwinError(f"wait_subscribers must be >= 0 s, got {self.wait_subscribers}")
 
@@ -119,9 +127,27 @@ class SimNode:
     def _info(self) -> bytes:
         return wire.info_payload("sim", self.s.bearing_id, self.cfg, None, self.stats())
 
+    def _wait_for_nodes(self, stop: threading.Event, deadline: float) -> None:
+        """Until the liveliness tokens of ``wait_nodes`` are visible (a node declares its token after its
+        subscriptions), ``deadline`` (monotonic s) or ``stop``."""
+        want = set(self.s.wait_nodes)
+        prefix = wire.liveliness_key(self.s.wait_nodes[0], self.s.bearing_id).rsplit("/", 1)[0]
+        while not stop.is_set():
+            seen = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in self.session.liveliness().get(
+                f"{prefix}/*", timeout=NODE_POLL) if r.ok is not None}
+            if want <= seen:
+                return
+            if time.monotonic() >= deadline:
+                log.warning("node(s) %s not up after %.0f s; publishing anyway", ", ".join(sorted(want - seen)),
+                            self.s.wait_subscribers)
+                return
+            stop.wait(NODE_POLL)
+
     def _wait_for_subscribers(self, pubs: tuple[zenoh.Publisher, ...], stop: threading.Event) -> None:
         """Routes to subscribers take a moment after a session opens; blocks sent before are lost."""
         deadline = time.monotonic() + self.s.wait_subscribers
+        if self.s.wait_nodes and self.s.wait_subscribers > 0:
+            self._wait_for_nodes(stop, deadline)
         while not all(p.matching_status.matching for p in pubs):
             if time.monotonic() >= deadline:
                 if self.s.wait_subscribers > 0:

@@ -1,8 +1,9 @@
 """``twin up``: the whole live twin on one machine: a Zenoh router and the four nodes as processes.
 
 The router is a Python Zenoh session in router mode (there is no zenohd on PyPI); outside clients
-connect to it like to zenohd. The simulator starts only once the inference, monitor and recorder
-nodes answer on ``twin/info/<id>``, so every published block is recorded and monitored; on shutdown
+connect to it like to zenohd. All four nodes start at once; the simulator publishes its first block only
+once the inference, monitor and recorder nodes' liveliness tokens are visible (each declares it after its
+subscriptions), so every published block is recorded and monitored; on shutdown
 the simulator stops first and the others drain before they are told to stop (the recorder last, so it
 records the monitor's last documents).
 """
@@ -198,8 +199,12 @@ def run(args: argparse.Namespace) -> int:
                      *forwarded(args, args.recorder_actions)]
         twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
         twin.spawn("monitor", _node_cmd("monitor_node", args, ep))
+        # the simulator starts with the others (its imports and kernel load overlap theirs) and waits for their
+        # liveliness tokens before its first block
+        wait = [] if args.wait_subscribers != defaults.WAIT_SUBSCRIBERS else ["--wait-subscribers", repr(READY_TIMEOUT)]
+        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.payload,
+                                    "--wait-nodes", "infer,viz,monitor", *wait))
         twin.wait_ready({"infer", "viz", "monitor"}, stop)
-        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.payload))
         print(f"twin up: nodes ready; streaming {args.sample_rate:g} Hz in blocks of {args.block} at "
               f"{args.speed_rpm:g} rpm (subscribe to twin/roller_loads/{args.bearing_id}, twin/health/"
               f"{args.bearing_id} and twin/alerts/{args.bearing_id} on {ep}); Ctrl-C to stop",

@@ -11,14 +11,18 @@ BEARING_ID = "b0"
 HOST = "127.0.0.1"
 PORT = 7447
 ENDPOINT = f"tcp/{HOST}:{PORT}"
-#: stream: samples per simulated second (Hz) and samples per message (20 messages/s, 50 ms of data each)
-SAMPLE_RATE = 1000.0
-BLOCK = 50
+#: stream: samples per simulated second (Hz) and samples per message (100 messages/s, 10 ms of data each). At 10 kHz
+#: the inference node handles blocks of 100 at about 25 000 graphs/s (bench_inference.py: 40 % of a core, 4 ms per
+#: block, leaving most of the 10 ms latency budget to transport); blocks of 50 cost it 10 % more CPU, blocks of 200
+#: double the time a block waits inside the node
+SAMPLE_RATE = 10000.0
+BLOCK = 100
 #: constant shaft speed of ``twin-sim`` (rpm; 0 = the stationary bearing) and of the demo, ``twin up`` (a healthy
 #: bearing at 3000 rpm: cage at 0.416 of it, BPFO = Z f_c = 312 Hz for Z = 15)
 SPEED_RPM = 0.0
 DEMO_SPEED_RPM = 3000.0
-#: largest RK4 step of the live simulator (s); at 1 kHz loads match a 1 us step to 1e-11, for half the CPU
+#: largest RK4 step of the live simulator (s); loads match a 1 us step to 1e-11, for half the CPU (the simulator's work
+#: per stream second is set by this step, not by the sample rate)
 INTEGRATOR_STEP = 2e-6
 #: the live load profile repeats every PERIOD seconds; the sine profile's frequency (Hz)
 PERIOD = 3.0

@@ -1,0 +1,56 @@
+"""Start-up: the simulator started before the other nodes waits for their liveliness tokens; nothing is lost."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+
+from infer_node.node import InferNode
+from sim_node import __main__ as sim_main
+from sim_node.node import SimNode, SimSettings
+from twin.config import BearingConfig
+from twin.errors import TwinError
+
+CFG = BearingConfig(sample_period=1e-4, integrator_step=2e-6)
+
+
+def test_simulator_waits_for_the_nodes_it_names_and_every_block_is_answered():
+    """SimNode(wait_nodes=("infer",)) started 1 s before the inference node: its first block goes out only after the
+    inference node's token is visible, and the inference node answers every block (none lost)."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    blocks, n = 10, 100
+    with router(port), session(ep) as s_inf, session(ep) as s_sim:
+        settings = SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period, wait_subscribers=30,
+                               wait_nodes=("infer",))
+        sim = SimNode(s_sim, CFG, settings)
+        done = threading.Event()
+        published: list[int] = []
+        t0 = time.monotonic()
+        th = threading.Thread(target=lambda: (published.append(sim.run(done)), None), daemon=True)
+        th.start()
+        time.sleep(1.0)
+        assert sim.seq == 0  # still waiting: no inference node yet
+        infer = InferNode(s_inf, CFG, ExactEstimator())
+        with node_thread(infer.run):
+            th.join(timeout=30)
+            assert published == [blocks] and time.monotonic() - t0 > 1.0
+            assert wait_for(lambda: infer.stats()["blocks"] == blocks)
+            assert infer.stats()["missed_blocks"] == 0
+
+
+def test_wait_nodes_flag_and_settings_refuse_unknown_nodes(capsys):
+    """--wait-nodes takes node names of the wire contract; anything else is a usage error (exit 2)."""
+    assert sim_main.build_parser().parse_args(["--wait-nodes", "infer,viz,monitor"]).wait_nodes == ("infer", "viz",
+                                                                                                   "monitor")
+    assert sim_main.build_parser().parse_args([]).wait_nodes == ()
+    for bad in ("infer,gpu", ","):
+        with pytest.raises(SystemExit) as info:
+            sim_main.build_parser().parse_args(["--wait-nodes", bad])
+        assert info.value.code == 2
+        assert "not node names" in capsys.readouterr().err
+    with pytest.raises(TwinError, match="unknown node"):
+        SimSettings(wait_nodes=("infer", "gpu"))
