@@ -1,7 +1,8 @@
 """Does `twin up` keep up with real time, and how long from state to roller loads?
 
     .venv/bin/python benchmarks/bench_live.py [--sample-rate HZ] [--block N] [--speed-rpm RPM] [--duration S]
-                                              [--port P] [--profile DIR [--profile-seconds S]]
+                                              [--port P] [--payload json|binary] [--profile DIR
+                                              [--profile-seconds S]]
 
 Runs ``twin up`` as processes (router + four nodes) and listens as an outside Zenoh client on
 ``twin/state/<id>`` and ``twin/roller_loads/<id>``. It reports
@@ -11,6 +12,7 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
 * lag over time: wall-clock time elapsed at each roller_loads arrival minus simulated time
   elapsed; flat means the twin keeps up, a positive slope means it falls behind;
 * CPU use of each node process (share of one core) during the run;
+* the recording's growth: its size over the stream seconds it covers (MB per stream second);
 * the load average (1 min) before and after the run.
 
 ``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
@@ -32,6 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 import zenoh
 
 from twin.service import defaults, wire
@@ -119,13 +122,15 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=30.0, help="simulated (= wall) seconds")
     ap.add_argument("--port", type=int, default=17600)
     ap.add_argument("--record", default="/tmp/bench_live.rrd")
+    ap.add_argument("--payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
+                    help="twin up --payload: the format of the simulator's and the inference node's blocks")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR", help="py-spy every node into DIR")
     ap.add_argument("--profile-seconds", type=float, default=20.0, metavar="S")
     args = ap.parse_args()
     ep = f"tcp/127.0.0.1:{args.port}"
     cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
            "--sample-rate", str(args.sample_rate), "--block", str(args.block), "--speed-rpm", str(args.speed_rpm),
-           "--record", args.record, "--summary-period", "5"]
+           "--record", args.record, "--summary-period", "5", "--payload", args.payload]
     load_before = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     sent: dict[int, float] = {}
@@ -133,6 +138,7 @@ def main() -> None:
     cpu0: dict[str, tuple[float, float]] = {}
     cpu1: dict[str, tuple[float, float]] = {}
     profiles: dict[str, subprocess.Popen] = {}
+    bad: list[str] = []  # payloads this client could not decode
     s = client(ep)
     try:
         sub_state = s.declare_subscriber(wire.key("state", "b0"), zenoh.handlers.FifoChannel(100000))
@@ -140,14 +146,26 @@ def main() -> None:
         while proc.poll() is None:
             got = False
             while (smp := sub_state.try_recv()) is not None:
-                m = wire.decode(smp.payload.to_bytes(), kind="state")
-                sent[m.seq] = m.sent
                 got = True
+                try:
+                    m = wire.decode(smp.payload.to_bytes(), kind="state")
+                except wire.WireError as exc:
+                    bad.append(f"state: {exc}")
+                    continue
+                sent[m.seq] = m.sent
             while (smp := sub_loads.try_recv()) is not None:
                 now = time.time()
-                doc = json.loads(smp.payload.to_bytes())  # cheap: the header is all we need
-                arrivals.append((doc["seq"], now, doc["t0"] + doc["n"] * doc["dt"]))
                 got = True
+                data = smp.payload.to_bytes()
+                try:
+                    if wire.is_binary(data):  # decoding a binary block is cheap
+                        m = wire.decode(data, kind="roller_loads")
+                        arrivals.append((m.seq, now, m.t0 + m.n * m.dt))
+                    else:
+                        doc = orjson.loads(data)  # the header is all we need
+                        arrivals.append((doc["seq"], now, doc["t0"] + doc["n"] * doc["dt"]))
+                except (wire.WireError, orjson.JSONDecodeError, KeyError) as exc:
+                    bad.append(f"roller_loads ({len(data)} bytes): {exc}")
             if arrivals and not cpu0 and len(arrivals) * args.block / args.sample_rate > 2.0:
                 pids = node_pids(proc.pid)
                 cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
@@ -161,6 +179,9 @@ def main() -> None:
                         pass
             if not got:
                 time.sleep(0.001)
+    except BaseException:
+        proc.terminate()  # never leave a twin running behind a failed benchmark
+        raise
     finally:
         s.close()
         for p in profiles.values():
@@ -174,8 +195,9 @@ def main() -> None:
     slope = np.polyfit(t, lag, 1)[0] * 1e3 if len(t) > 2 else float("nan")
     load_after = os.getloadavg()[0]
     print(f"twin up at {args.sample_rate:g} Hz, blocks of {args.block} ({args.sample_rate / args.block:g} msg/s), "
-          f"{args.speed_rpm:g} rpm, {args.duration:g} s; exit status {proc.returncode}")
+          f"{args.speed_rpm:g} rpm, {args.duration:g} s, {args.payload} payloads; exit status {proc.returncode}")
     print(f"blocks answered: {len(arrivals)} (seq contiguous: {seqs == list(range(len(seqs)))})")
+    print(f"payloads this client could not decode: {len(bad)}" + (f" (first: {bad[0]})" if bad else ""))
     print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
           f"max {lat.max():.1f} ms")
     marks = np.linspace(0, len(lag) - 1, 7).astype(int)
@@ -184,6 +206,10 @@ def main() -> None:
     if cpu0 and cpu1:
         print("CPU (share of one core): " + ", ".join(
             f"{k} {(cpu1[k][1] - cpu0[k][1]) / (cpu1[k][0] - cpu0[k][0]) * 100:.0f} %" for k in cpu0 if k in cpu1))
+    rrd = Path(args.record)
+    if rrd.exists() and len(t):
+        print(f"recording: {rrd.stat().st_size / 1e6:.1f} MB for {t[-1]:.1f} s of stream: "
+              f"{rrd.stat().st_size / 1e6 / t[-1]:.2f} MB per stream second")
     print(f"load average (1 min): {load_before:.2f} before, {load_after:.2f} after ({os.cpu_count()} cores)")
     print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
     for k in profiles:
