@@ -22,7 +22,10 @@ bench: venv
 	.venv/bin/python benchmarks/bench_physics.py
 	.venv/bin/python benchmarks/bench_cli.py
 	.venv/bin/python benchmarks/bench_inference.py
+	.venv/bin/python benchmarks/bench_wire.py
+	.venv/bin/python benchmarks/bench_startup.py
 	.venv/bin/python benchmarks/bench_live.py --duration 60
+	.venv/bin/python benchmarks/bench_live.py --duration 60 --sample-rate 1000 --block 50
 
 # Regenerate twin/schemas/ from twin/service/wire.py (--check: exit 1 if they are out of date).
 schemas: venv
