@@ -20,9 +20,9 @@ CFG = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
 
 
 def drain(inbox: zenoh_io.Inbox) -> list[tuple[str, bytes]]:
-    """(key, payload) of every sample waiting in ``inbox``."""
+    """(key, payload) of every sample waiting in ``inbox`` or still in flight (until 0.3 s pass without one)."""
     got = []
-    while (smp := inbox.get(timeout=0)) is not None:
+    while (smp := inbox.get(timeout=0.3)) is not None:
         got.append((str(smp.key_expr), smp.payload.to_bytes()))
     return got
 

@@ -52,7 +52,7 @@ from twin.config import BearingConfig
 from twin.physics.contact import LOADED_FRACTION
 from twin.physics.paper import DEFAULT_LOAD
 from twin.service import wire
-from twin.service.stream import RESTART_SILENCE_S, Rejects, SeqTracker
+from twin.service.stream import REJECT_LOG_EVERY, REJECT_LOG_FIRST, RESTART_SILENCE_S, Rejects, SeqTracker
 
 log = logging.getLogger("twin.viz")
 TIMELINE = "sim_time"
@@ -518,7 +518,9 @@ class Recorder:
             while len(d) > MAX_PENDING:
                 d.pop(next(iter(d)))
                 self.unpaired += 1
-                log.warning("a %s block found no partner within %d blocks", kind, MAX_PENDING)
+                if self.unpaired <= REJECT_LOG_FIRST or self.unpaired % REJECT_LOG_EVERY == 0:  # no log flood
+                    log.warning("a %s block found no partner within %d blocks (%d unpaired so far)", kind,
+                                MAX_PENDING, self.unpaired)
         truth, loads, rings = (pend[k].get(key) for k in ("truth", "roller_loads", "ring_forces"))
         if truth is None or loads is None or rings is None:
             return
