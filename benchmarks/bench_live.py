@@ -17,7 +17,7 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
 
 ``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
 ``--profile-seconds`` once the stream runs, writes its raw stacks to ``DIR/<node>.txt`` and prints each
-node's top functions by own time (share of one core; idle threads and waits in ``time.sleep`` left out).
+node's top functions by own time (share of one core; idle threads and waits, :data:`WAITS`, left out).
 
 Defaults are the defaults of ``twin up`` (the stream of ``twin.service.defaults``, the shaft at 3000 rpm).
 """
@@ -44,6 +44,9 @@ NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz", "monitor": "mon
 PROFILE_RATE = 100
 #: functions listed per node by --profile
 PROFILE_TOP = 8
+#: leaf frames that are waits, not work (sleeps, condition waits, and a Zenoh callback thread blocked in native code
+#: between samples), left out of --profile's tables
+WAITS = ("sleep", "wait", "Thread.run")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -88,7 +91,7 @@ def top_functions(path: Path, seconds: float, top: int = PROFILE_TOP) -> list[tu
     for line in path.read_text().splitlines():
         stack, _, count = line.rpartition(" ")
         frames = [f for f in stack.split(";") if f]
-        if not frames or "sleep" in frames[-1].split(" ")[0]:
+        if not frames or any(w in frames[-1].split(" ")[0] for w in WAITS):
             continue
         n = int(count)
         own[frames[-1]] = own.get(frames[-1], 0) + n
