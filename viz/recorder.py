@@ -56,8 +56,9 @@ from twin.service.stream import REJECT_LOG_EVERY, REJECT_LOG_FIRST, RESTART_SILE
 
 log = logging.getLogger("twin.viz")
 TIMELINE = "sim_time"
-#: blocks kept waiting for their partner before they are counted unpaired
-MAX_PENDING = 512
+#: blocks kept waiting for their partner before they are counted unpaired (20 s of the default 10 kHz stream in blocks
+#: of 100, so an inference node that falls that far behind on a busy machine still gets its blocks paired)
+MAX_PENDING = 2048
 #: default s of stream time a series collects before it is sent as one column batch
 FLUSH_S = 0.25
 #: truth: a thin blue line, drawn over the GNN's wide translucent orange band (Rerun draws ``pred`` before
