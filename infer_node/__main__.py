@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the blocks of stream id STREAM up to SEQ (answered by the process before this one, "
                         "delivered again from the simulator's cache; twin up passes it when it restarts the node)")
     node_cli.add_receiver_args(p)
+    node_cli.add_payload_arg(p)
     return p
 
 
@@ -50,7 +51,7 @@ def _run(args: argparse.Namespace) -> int:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period,
                   sample_period=node_cli.sample_period(args), auth=keys, cache_blocks=args.cache_blocks,
-                  resume=args.resume, method=args.estimator).run(stop)
+                  resume=args.resume, method=args.estimator, payload=args.payload).run(stop)
     return 0
 
 

@@ -14,7 +14,7 @@ import zenoh
 from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.physics.sensors import DEFAULT_METHOD, Measurements
-from twin.service import defaults, wire
+from twin.service import defaults, wire, zenoh_io
 from twin.service.auth import Authenticator, attachment_of
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import SEQ_WINDOW, Rejects, SeqTracker
@@ -60,8 +60,12 @@ class InferNode:
                  max_block: int = wire.NODE_MAX_BLOCK, seq_window: int = SEQ_WINDOW,
                  sample_period: float | None = None, auth: Authenticator | None = None,
                  cache_blocks: int = defaults.CACHE_BLOCKS, resume: tuple[str, int] | None = None,
-                 estimator_settings: EstimatorSettings | None = None, method: str = DEFAULT_METHOD):
+                 estimator_settings: EstimatorSettings | None = None, method: str = DEFAULT_METHOD,
+                 payload: str = defaults.PAYLOAD):
         self.session, self.cfg, self.est, self.bearing_id = session, cfg, estimator, bearing_id
+        #: format of the published predictions (twin.service.wire.PAYLOAD_FORMATS); state blocks are read in either
+        self.encoding = zenoh_io.payload_encoding(payload)
+        self.binary = payload == "binary"
         #: the run's key: state blocks must carry its HMAC, predictions are signed with it (no-op without one)
         self.auth = auth or Authenticator()
         self._state_key = wire.key("state", bearing_id)
@@ -144,7 +148,7 @@ class InferNode:
             pred = self.est.predict(se.cfg, s.ir_pos, s.ir_vel, s.or_pos, s.or_vel, s.f_ext,
                                     roller_angles=state["roller_angles"])
             loads, rings = wire.prediction_messages(state, pred, self.est.model_id, sent=time.time(), estimate=s)
-            out = wire.encode(loads), wire.encode(rings)
+            out = wire.encode(loads, binary=self.binary), wire.encode(rings, binary=self.binary)
         except (ValueError, RuntimeError) as exc:  # TwinError from the model or the encoder, torch errors
             self.rejects.add("model_error", str(exc))
             return None
@@ -210,8 +214,8 @@ class InferNode:
                 if sample is not None:
                     out = self.handle(sample.payload.to_bytes(), attachment_of(sample))
                     if out is not None:
-                        pub_loads.put(out[0])
-                        pub_rings.put(out[1])
+                        pub_loads.put(out[0], encoding=self.encoding)
+                        pub_rings.put(out[1], encoding=self.encoding)
                 if stats_tick.due():
                     st = self.stats()
                     log.info("%d blocks, %d samples, %.0f graphs/s in the model, lag p50 %.1f ms p99 %.1f ms, "

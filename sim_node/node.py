@@ -19,11 +19,13 @@ from twin.physics.paper import DEFAULT_LOAD
 from twin.physics.profiles import PROFILES, LoadProfile, shaft_speeds
 from twin.physics.sensors import SensorSpec, measure, true_channels
 from twin.physics.simulator import Simulator, check_dent_resolution
-from twin.service import defaults, wire
+from twin.service import defaults, wire, zenoh_io
 from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, Ticker
 
 log = logging.getLogger("twin.sim")
+#: s between the simulator's looks for the liveliness tokens of ``SimSettings.wait_nodes``
+NODE_POLL = 0.05
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,11 @@ class SimSettings:
     wait_subscribers: float = defaults.WAIT_SUBSCRIBERS
     #: the sensors whose readings the state blocks carry (noise continuous across blocks: keyed by sample index)
     sensors: SensorSpec = SensorSpec()
+    #: format of the published blocks (twin.service.wire.PAYLOAD_FORMATS)
+    payload: str = defaults.PAYLOAD
+    #: nodes (of twin.service.wire.NODES) whose liveliness tokens must be visible before the first block, within
+    #: ``wait_subscribers`` s (``twin up`` starts every process at once and lets the simulator wait for the others)
+    wait_nodes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -68,6 +75,11 @@ class SimSettings:
             raise TwinError(f"period must be > 0 s, got {self.period_s}")
         if self.duration is not None and not self.duration > 0:
             raise TwinError(f"duration must be > 0 s, got {self.duration}")
+        if self.payload not in wire.PAYLOAD_FORMATS:
+            raise TwinError(f"payload must be one of {', '.join(wire.PAYLOAD_FORMATS)}, got {self.payload!r}")
+        unknown = sorted(set(self.wait_nodes) - set(wire.NODES))
+        if unknown:
+            raise TwinError(f"wait_nodes: unknown node(s) {', '.join(unknown)}; choose from {', '.join(wire.NODES)}")
         if not self.wait_subscribers >= 0:
             raise TwinError(f"wait_subscribers must be >= 0 s, got {self.wait_subscribers}")
 
@@ -125,9 +137,27 @@ class SimNode:
     def _info(self) -> bytes:
         return wire.info_payload("sim", self.s.bearing_id, self.cfg, None, self.stats())
 
+    def _wait_for_nodes(self, stop: threading.Event, deadline: float) -> None:
+        """Until the liveliness tokens of ``wait_nodes`` are visible (a node declares its token after its
+        subscriptions), ``deadline`` (monotonic s) or ``stop``."""
+        want = set(self.s.wait_nodes)
+        prefix = wire.liveliness_key(self.s.wait_nodes[0], self.s.bearing_id).rsplit("/", 1)[0]
+        while not stop.is_set():
+            seen = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in self.session.liveliness().get(
+                f"{prefix}/*", timeout=NODE_POLL) if r.ok is not None}
+            if want <= seen:
+                return
+            if time.monotonic() >= deadline:
+                log.warning("node(s) %s not up after %.0f s; publishing anyway", ", ".join(sorted(want - seen)),
+                            self.s.wait_subscribers)
+                return
+            stop.wait(NODE_POLL)
+
     def _wait_for_subscribers(self, pubs: tuple[zenoh.Publisher, ...], stop: threading.Event) -> None:
         """Routes to subscribers take a moment after a session opens; blocks sent before are lost."""
         deadline = time.monotonic() + self.s.wait_subscribers
+        if self.s.wait_nodes and self.s.wait_subscribers > 0:
+            self._wait_for_nodes(stop, deadline)
         while not all(p.matching_status.matching for p in pubs):
             if time.monotonic() >= deadline:
                 if self.s.wait_subscribers > 0:
@@ -143,6 +173,7 @@ class SimNode:
         with NodeRuntime(self.session, "sim", bid, self._info, publishes=("state", "truth"), auth=self.auth,
                          cache_blocks=self.cache_blocks) as rt:
             pub_state, pub_truth = rt.publisher("state"), rt.publisher("truth")
+            binary, enc = self.s.payload == "binary", zenoh_io.payload_encoding(self.s.payload)
             total = self.s.blocks(self.cfg)
             self._wait_for_subscribers((pub_state, pub_truth), stop)
             ss = self.s.sensors
@@ -168,8 +199,8 @@ class SimNode:
                 meas = measure(self.s.sensors, true_channels(self.cfg, block.ir_pos, block.or_pos, block.ir_force,
                                                              block.or_force, block.f_ext), start=first)
                 state = wire.state_message(bid, self.seq, self.cfg, block, meas, sent=now, stream=self.stream)
-                pub_state.put(wire.encode(state))
-                pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
+                pub_state.put(wire.encode(state, binary=binary), encoding=enc)
+                pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now), binary=binary), encoding=enc)
                 with self._lock:
                     self.seq += 1
                     self.shaft_speed = float(block.shaft_speed[-1])

@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of the first segment written (default 0: the --record file itself; a restarted "
                         "recorder goes on after the segments written before)")
     node_cli.add_receiver_args(p)
+    node_cli.add_recorder_rate_args(p)
     return p
 
 
@@ -48,7 +49,8 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,
-                            spawn=args.spawn, segment_s=args.segment or None, first_segment=args.first_segment)
+                            spawn=args.spawn, segment_s=args.segment or None, first_segment=args.first_segment,
+                            series_rate=args.series_rate, draw_rate=args.draw_rate, flush_s=defaults.RECORD_FLUSH)
         RecorderNode(session, cfg, recorder, bearing_id=args.bearing_id, stats_period=args.stats_period,
                      sample_period=node_cli.sample_period(args), auth=keys, cache_blocks=args.cache_blocks).run(stop)
     return 0

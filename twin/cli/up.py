@@ -1,8 +1,9 @@
 """``twin up``: the whole live twin on one machine: a Zenoh router and the four nodes as processes.
 
 The router is a Python Zenoh session in router mode (there is no zenohd on PyPI); outside clients
-connect to it like to zenohd. The simulator starts only once the inference, monitor and recorder
-nodes answer on ``twin/info/<id>``, so every published block is recorded and monitored; on shutdown
+connect to it like to zenohd. All four nodes start at once; the simulator publishes its first block only
+once the inference, monitor and recorder nodes' liveliness tokens are visible (each declares it after its
+subscriptions), so every published block is recorded and monitored; on shutdown
 the simulator stops first and the others drain before they are told to stop (the recorder last, so it
 records the monitor's last documents).
 """
@@ -35,7 +36,14 @@ from twin.argtypes import (
 )
 from twin.errors import TwinError
 from twin.service import defaults
-from twin.service.node_cli import LOG_LEVELS, PARENT_PID_ENV, add_simulator_args, bearing_id
+from twin.service.node_cli import (
+    LOG_LEVELS,
+    PARENT_PID_ENV,
+    add_payload_arg,
+    add_recorder_rate_args,
+    add_simulator_args,
+    bearing_id,
+)
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
 DRAIN_TIMEOUT = 15.0  # s for the recorder to pair the last blocks after the simulator stopped
@@ -107,11 +115,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "router on --port, clients connecting to it)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
+    add_payload_arg(p)  # passed on to the simulator and the inference node
+    recorder_actions = add_recorder_rate_args(p)  # passed on to the recorder
     sim_actions = add_simulator_args(p)
     for a in sim_actions:
         if a.dest == "speed_rpm":  # the demo turns; twin-sim alone defaults to the stationary bearing
             a.default = defaults.DEMO_SPEED_RPM
-    p.set_defaults(func=run, bearing_actions=add_bearing_args(p), simulator_actions=sim_actions)
+    p.set_defaults(func=run, bearing_actions=add_bearing_args(p), simulator_actions=sim_actions,
+                   recorder_actions=recorder_actions)
 
 
 def cache_blocks(args: argparse.Namespace) -> int:
@@ -414,13 +425,17 @@ def run(args: argparse.Namespace) -> int:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
         rate = ["--sample-rate", repr(float(args.sample_rate))]  # every receiver checks dt against the configured rate
-        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model, *rate))
+        twin.spawn("infer", _node_cmd("infer_node", args, ep, "--model", args.model, "--payload", args.payload, *rate))
         viz_extra = ["--record", str(args.record), "--segment", repr(float(args.segment)), "--first-segment", "0",
-                     *(["--spawn"] if args.viewer else []), *rate]
+                     *(["--spawn"] if args.viewer else []), *rate, *forwarded(args, args.recorder_actions)]
         twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
         twin.spawn("monitor", _node_cmd("monitor_node", args, ep, *rate))
+        # the simulator starts with the others (its imports and kernel load overlap theirs) and waits for their
+        # liveliness tokens before its first block
+        wait = [] if args.wait_subscribers != defaults.WAIT_SUBSCRIBERS else ["--wait-subscribers", repr(READY_TIMEOUT)]
+        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.payload,
+                                    "--wait-nodes", "infer,viz,monitor", *wait))
         twin.wait_ready({"infer", "viz", "monitor"}, stop)
-        twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args)))
         print(f"twin up: nodes ready; streaming {args.sample_rate:g} Hz in blocks of {args.block} at "
               f"{args.speed_rpm:g} rpm (subscribe to twin/roller_loads/{args.bearing_id}, twin/health/"
               f"{args.bearing_id} and twin/alerts/{args.bearing_id} on {ep}); Ctrl-C to stop",

@@ -11,14 +11,18 @@ BEARING_ID = "b0"
 HOST = "127.0.0.1"
 PORT = 7447
 ENDPOINT = f"tcp/{HOST}:{PORT}"
-#: stream: samples per simulated second (Hz) and samples per message (20 messages/s, 50 ms of data each)
-SAMPLE_RATE = 1000.0
-BLOCK = 50
+#: stream: samples per simulated second (Hz) and samples per message (100 messages/s, 10 ms of data each). At 10 kHz
+#: the inference node handles blocks of 100 at about 25 000 graphs/s (bench_inference.py: 40 % of a core, 4 ms per
+#: block, leaving most of the 10 ms latency budget to transport); blocks of 50 cost it 10 % more CPU, blocks of 200
+#: double the time a block waits inside the node
+SAMPLE_RATE = 10000.0
+BLOCK = 100
 #: constant shaft speed of ``twin-sim`` (rpm; 0 = the stationary bearing) and of the demo, ``twin up`` (a healthy
 #: bearing at 3000 rpm: cage at 0.416 of it, BPFO = Z f_c = 312 Hz for Z = 15)
 SPEED_RPM = 0.0
 DEMO_SPEED_RPM = 3000.0
-#: largest RK4 step of the live simulator (s); at 1 kHz loads match a 1 us step to 1e-11, for half the CPU
+#: largest RK4 step of the live simulator (s); loads match a 1 us step to 1e-11, for half the CPU (the simulator's work
+#: per stream second is set by this step, not by the sample rate)
 INTEGRATOR_STEP = 2e-6
 #: the live load profile repeats every PERIOD seconds; the sine profile's frequency (Hz)
 PERIOD = 3.0
@@ -27,6 +31,9 @@ SINE_FREQUENCY = 2.0
 STATS_PERIOD = 5.0
 #: s the simulator waits for subscribers on state and truth before its first block
 WAIT_SUBSCRIBERS = 10.0
+#: payload format of the published blocks (twin.service.wire.PAYLOAD_FORMATS): JSON, which any client reads; "binary"
+#: (raw little-endian arrays behind a JSON header) is the option for the twin's own streams at high rates
+PAYLOAD = "json"
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
 #: s of stream each publisher keeps in its Zenoh cache, so a restarted subscriber recovers what it missed (twice the
@@ -38,6 +45,12 @@ CACHE_BLOCKS = round(CACHE_S * SAMPLE_RATE / BLOCK)
 HEARTBEAT_S = 0.5
 #: s of stream per recording segment (a SIGKILLed recorder loses at most the open segment's unflushed tail)
 SEGMENT_S = 60.0
+#: the recorder's rates (Hz of stream time): the per-roller loads, ring forces, state and error series keep at most
+#: RECORD_SERIES_RATE samples per second (every 10th at 10 kHz; the residuals keep every sample), the drawing at most
+#: RECORD_DRAW_RATE frames per second; each series goes out as one column batch per RECORD_FLUSH s of stream
+RECORD_SERIES_RATE = 1000.0
+RECORD_DRAW_RATE = 25.0
+RECORD_FLUSH = 0.25
 #: model the inference node serves
 MODEL = "default"
 #: the monitor node (twin-monitor): sliding window and health period (s of stream time), the s0 alert limit (ISO 76

@@ -40,9 +40,10 @@ class SignedPublisher:
         status)."""
         return (self._probe or self._pub).matching_status
 
-    def put(self, payload: bytes) -> None:
-        """Publish ``payload`` with its attachment."""
-        self._pub.put(payload, attachment=self._auth.sign(self._key_expr, payload))
+    def put(self, payload: bytes, encoding: zenoh.Encoding | None = None) -> None:
+        """Publish ``payload`` with its attachment (and ``encoding``, else the publisher's own)."""
+        extra = {} if encoding is None else {"encoding": encoding}
+        self._pub.put(payload, attachment=self._auth.sign(self._key_expr, payload), **extra)
 
     def __getattr__(self, name: str) -> object:
         return getattr(self._pub, name)

@@ -156,6 +156,27 @@ def sample_period(args: argparse.Namespace) -> float | None:
     return None if args.sample_rate is None else 1.0 / args.sample_rate
 
 
+def add_payload_arg(p: argparse.ArgumentParser) -> argparse.Action:
+    """--payload json|binary: the format of the blocks a node publishes (receivers read both)."""
+    return p.add_argument("--payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
+                          help=f"format of the published blocks: json (any client reads it) or binary (raw "
+                               f"little-endian arrays behind a JSON header, Zenoh encoding {wire.BINARY_ENCODING}); "
+                               f"every node reads both (default {defaults.PAYLOAD})")
+
+
+def add_recorder_rate_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The recorder's --series-rate and --draw-rate; returns their actions (``twin up`` forwards them)."""
+    return [
+        p.add_argument("--series-rate", type=nonneg_float, default=defaults.RECORD_SERIES_RATE, metavar="HZ",
+                       help="record the per-roller loads, ring forces, state and error at most HZ samples per stream "
+                            "second (every k-th sample; the ring-force residuals always keep every sample; 0 = every "
+                            f"sample; default {defaults.RECORD_SERIES_RATE:g})"),
+        p.add_argument("--draw-rate", type=nonneg_float, default=defaults.RECORD_DRAW_RATE, metavar="HZ",
+                       help=f"at most HZ bearing drawings per stream second (0 = one per block; default "
+                            f"{defaults.RECORD_DRAW_RATE:g})"),
+    ]
+
+
 def bearing_config(args: argparse.Namespace) -> BearingConfig:
     """The node's BearingConfig from --config, --rollers and --clearance."""
     return bearing_from_args(args)

@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import queue
 import re
 import signal
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,29 +145,46 @@ def advanced_publisher(session: zenoh.Session, key_expr: str, cache_blocks: int 
         sample_miss_detection=zext.MissDetectionConfig(heartbeat=defaults.HEARTBEAT_S), publisher_detection=True)
 
 
-class Inbox:
-    """A subscription drained by polling, so a node's loop can also watch its stop flag.
+def payload_encoding(payload_format: str) -> zenoh.Encoding:
+    """The Zenoh encoding of a block published as ``payload_format`` (one of wire.PAYLOAD_FORMATS)."""
+    if payload_format not in wire.PAYLOAD_FORMATS:
+        raise TwinError(f"unknown payload format {payload_format!r}; choose one of {', '.join(wire.PAYLOAD_FORMATS)}")
+    return zenoh.Encoding(wire.BINARY_ENCODING) if payload_format == "binary" else zenoh.Encoding.APPLICATION_JSON
 
-    The FIFO channel blocks Zenoh's receive side when full, which propagates back-pressure to
-    BLOCK publishers instead of dropping samples. With ``history`` it is a zenoh.ext.AdvancedSubscriber: on start it
+
+class Inbox:
+    """A subscription read with a timeout, so a node's loop can also watch its stop flag.
+
+    Zenoh's callback puts each sample into a bounded queue; :meth:`get` waits on it without polling
+    (an idle polling loop cost a few per cent of a core per node, and up to its sleep in latency). A
+    full queue blocks Zenoh's receive side, which propagates back-pressure to BLOCK publishers
+    instead of dropping samples. With ``history`` it is a zenoh.ext.AdvancedSubscriber: on start it
     fetches what the (advanced) publishers still cache, up to ``history`` samples per key (what a restarted node
     missed), and recovers samples lost in between from their caches (heartbeats and sequence numbers); samples
     lost for good are counted in :attr:`missed`.
     """
 
-    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, idle_sleep: float = 0.0005,
-                 history: int | None = None):
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, history: int | None = None):
         self.missed = 0
         self._miss: Any = None
+        self._queue: queue.Queue[zenoh.Sample] = queue.Queue(maxsize=capacity)
+        self._closed = False
         if history is None:
-            self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+            self._sub = session.declare_subscriber(key_expr, self._put)
         else:
             self._sub = zext.declare_advanced_subscriber(
-                session, key_expr, zenoh.handlers.FifoChannel(capacity),
+                session, key_expr, self._put,
                 history=zext.HistoryConfig(detect_late_publishers=True, max_samples=max(1, int(history))),
                 recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
             self._miss = self._sub.sample_miss_listener(self._on_miss)
-        self._idle = idle_sleep
+
+    def _put(self, sample: zenoh.Sample) -> None:
+        while not self._closed:  # a full queue waits for the reader, but never past close()
+            try:
+                self._queue.put(sample, timeout=0.1)
+                return
+            except queue.Full:
+                continue
 
     def _on_miss(self, miss: Any) -> None:
         self.missed += int(miss.nb)
@@ -176,15 +193,14 @@ class Inbox:
 
     def get(self, timeout: float) -> zenoh.Sample | None:
         """Next sample, or None after ``timeout`` seconds without one."""
-        deadline = time.monotonic() + timeout
-        while True:
-            s = self._sub.try_recv()
-            if s is not None or time.monotonic() >= deadline:
-                return s
-            time.sleep(self._idle)
+        try:
+            return self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return None
 
     def close(self) -> None:
         """Undeclare the subscription (and its miss listener)."""
+        self._closed = True
         if self._miss is not None:
             self._miss.undeclare()
         self._sub.undeclare()
