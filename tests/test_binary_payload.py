@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import orjson
 import pytest
-from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+from livehelp import EXACT_ESTIMATION, EXACT_SENSORS, ExactEstimator, free_port, node_thread, router, session, wait_for
 
 from infer_node.node import InferNode
 from sim_node.node import SimNode, SimSettings
@@ -109,7 +109,7 @@ BAD = [
     ("bad_shape", lambda m: _binary_state(m, header={"n": N + 1})),
     ("wrong_rollers", lambda m: _binary_state(m, arrays={"roller_angles": np.asarray(m["roller_angles"])[:, :14]})),
     ("non_finite", lambda m: _binary_state(m, arrays={"f_ext": _shifted(m, "f_ext", float("nan"))})),
-    ("non_finite", lambda m: _binary_state(m, arrays={"ir_vel": _shifted(m, "ir_vel", float("inf"))})),
+    ("non_finite", lambda m: _binary_state(m, arrays={"ir_acc": _shifted(m, "ir_acc", float("inf"))})),
     ("bad_time", lambda m: _binary_state(m, header={"t0": 2 * wire.MAX_T0})),
     ("bad_angles", lambda m: _binary_state(m, arrays={"roller_angles": _shifted(m, "roller_angles", 1e-6)})),
     ("bad_field", lambda m: _binary_state(m, arrays={"shaft_speed": -np.asarray(m["shaft_speed"])})),
@@ -155,12 +155,13 @@ def test_live_nodes_publish_binary_and_every_node_reads_it(tmp_path):
     blocks, n = 8, 40
     with router(port), session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_sim, session(ep) as s_cli:
         inbox = zenoh_io.Inbox(s_cli, "twin/**")
-        infer = InferNode(s_inf, CFG, ExactEstimator(), payload="binary")
+        infer = InferNode(s_inf, CFG, ExactEstimator(), payload="binary", estimator_settings=EXACT_ESTIMATION)
         rec = RecorderNode(s_viz, CFG, Recorder(CFG, "b0", tmp_path / "b.rrd"))
         with node_thread(infer.run), node_thread(rec.run) as stop:
             assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_cli, "b0", timeout=0.5)))
             sim = SimNode(s_sim, CFG, SimSettings(speed=0, block=n, duration=blocks * n * CFG.sample_period,
-                                                  shaft_speed=3000 * RPM, payload="binary"))
+                                                  shaft_speed=3000 * RPM, payload="binary",
+                                                  sensors=EXACT_SENSORS))
             assert sim.run(stop) == blocks
             assert wait_for(lambda: rec.recorder.paired == blocks)
         got = []
@@ -174,5 +175,5 @@ def test_live_nodes_publish_binary_and_every_node_reads_it(tmp_path):
     assert all(sorted(by[k]) == list(range(blocks)) for k in wire.KINDS)
     for seq in range(blocks):
         np.testing.assert_allclose(by["roller_loads"][seq]["roller_loads"], by["truth"][seq]["roller_loads"],
-                                   rtol=1e-9, atol=1e-6)
+                                   rtol=1e-6, atol=1e-6)  # exact readings through the state estimator: 8e-8 measured
     assert rec.stats()["rejected_total"] == 0 and infer.stats()["rejected_total"] == 0
