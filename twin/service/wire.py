@@ -131,9 +131,12 @@ NONNEGATIVE: dict[str, tuple[str, ...]] = {"state": ("shaft_speed",)}
 #: MAX_T0, dt not the receiver's sample period, or t0 not following the stream's previous block; too_many_samples:
 #: n above the receiving node's block limit; seq_jump: seq more than the tracker's window ahead; suspect_restart: seq
 #: back to 0 while the stream is still live; internal_error: an unexpected exception in a node's handler, survived)
+#: (a fleet node, twin.service.fleet: unknown_config: a block of a bearing whose simulator has not stated its
+#: configuration on twin/info/<id> in time; too_many_bearings: a new bearing id beyond the node's limit)
 REASONS = ("oversized", "malformed_json", "non_finite", "unknown_schema", "bad_field", "bad_shape",
            "wrong_rollers", "bad_angles", "wrong_bearing", "duplicate_seq", "out_of_order_seq", "model_error",
-           "bad_time", "too_many_samples", "seq_jump", "suspect_restart", "internal_error")
+           "bad_time", "too_many_samples", "seq_jump", "suspect_restart", "internal_error", "unknown_config",
+           "too_many_bearings")
 
 
 class WireError(TwinError):
