@@ -7,14 +7,40 @@ import sys
 from collections.abc import Sequence
 
 from infer_node.node import InferNode, load_estimator
-from twin.service import node_cli, zenoh_io
+from twin.errors import TwinError
+from twin.service import fleet, node_cli, zenoh_io
+
+#: the id a fleet inference node announces itself under without --name
+FLEET_NAME = "fleet"
+
+
+def selector(text: str) -> str:
+    """argparse type: a ``twin/state/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
+    try:
+        return fleet.check_selector(text)
+    except TwinError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``twin-infer`` parser: the shared node flags plus its own."""
     p = node_cli.node_parser("twin-infer", "Estimate roller loads and ring forces with the GNN for every state "
                                            "block on twin/state/<id>; publish twin/roller_loads/<id> and "
-                                           "twin/ring_forces/<id> with the block's seq.")
+                                           "twin/ring_forces/<id> with the block's seq. Without --bearing-id it "
+                                           "serves a fleet: every bearing --select covers, each with the "
+                                           "configuration its simulator states on twin/info/<id>.")
+    p.set_defaults(bearing_id=None)
+    for a in p._actions:
+        if a.dest == "bearing_id":
+            a.help = ("serve this one bearing (twin/state/<id>) with the configuration of --config/--rollers/"
+                      "--clearance (default: a fleet, see --select)")
+    p.add_argument("--select", type=selector, default=None, metavar="KEYEXPR",
+                   help=f"fleet: the state streams to serve, a key expression such as {fleet.STATE_SELECTOR} "
+                        f"(every bearing, the default without --bearing-id) or a shard twin/state/b1$* ($* matches "
+                        "inside a chunk: b1, b10 ... b19)")
+    p.add_argument("--name", type=node_cli.bearing_id, default=FLEET_NAME, metavar="ID",
+                   help=f"fleet: the id the node announces itself under (twin/alive/<ID>/infer, twin/info/<ID>; "
+                        f"default {FLEET_NAME}); each bearing it serves also gets twin/alive/<id>/infer")
     p.add_argument("--model", default="default", metavar="MODEL",
                    help="'default' (the shipped model) or a model path (default: default)")
     p.add_argument("--threads", type=int, default=1, metavar="N",
@@ -23,14 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.bearing_id is not None and args.select is not None:
+        build_parser().error("--bearing-id serves one bearing, --select a fleet: give one of them")
     import torch
 
     torch.set_num_threads(max(1, args.threads))
     cfg = node_cli.bearing_config(args)
     est = load_estimator(args.model)
+    if args.bearing_id is None:
+        select, bid = args.select or fleet.STATE_SELECTOR, args.name
+    else:
+        select, bid = None, args.bearing_id
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        InferNode(session, cfg, est, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
+        InferNode(session, cfg, est, bearing_id=bid, stats_period=args.stats_period, select=select).run(stop)
     return 0
 
 

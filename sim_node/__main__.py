@@ -6,9 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from sim_node.node import SimNode, SimSettings
+from sim_node.node import FleetSim, SimNode, SimSettings, fleet_members
+from twin.argtypes import positive_int
 from twin.physics.contact import RPM
-from twin.service import node_cli, zenoh_io
+from twin.service import defaults, node_cli, zenoh_io
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,6 +18,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = node_cli.node_parser("twin-sim", "Simulate the bearing under a load profile, paced to wall-clock time, "
                                          "and publish state and truth blocks on twin/state/<id>, twin/truth/<id>.")
     node_cli.add_simulator_args(p)
+    g = p.add_argument_group("fleet")
+    g.add_argument("--bearings", type=positive_int, default=None, metavar="N",
+                   help=f"simulate N bearings {defaults.FLEET_PREFIX}0 .. {defaults.FLEET_PREFIX}<N-1> in this "
+                        "process, bearing i at u = (i + 1/2)/N of the spread: load (0.5 + u) F0, shaft speed "
+                        "(1.5 - u) x --speed-rpm (default: one bearing, --bearing-id, at F0 and --speed-rpm)")
+    g.add_argument("--dented", action="store_true",
+                   help="with --bearings: the last bearing has an outer-race dent at the top (1 mm x 10 um, "
+                        "as examples/bearing_with_dent.toml)")
+    g.add_argument("--threads", type=positive_int, default=1, metavar="N",
+                   help="with --bearings: integrate the bearings on N threads (default 1)")
     return p
 
 
@@ -27,9 +38,15 @@ def _run(args: argparse.Namespace) -> int:
                            frequency=args.frequency, shaft_speed=args.speed_rpm * RPM, run_up_s=args.run_up,
                            speed=args.speed, block=args.block, duration=args.duration,
                            stats_period=args.stats_period, wait_subscribers=args.wait_subscribers)
+    if args.dented and args.bearings is None:
+        build_parser().error("--dented needs --bearings (a single bearing's dent comes from --config)")
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
-        SimNode(session, cfg, settings).run(stop)
+        if args.bearings is None:
+            SimNode(session, cfg, settings).run(stop)
+        else:
+            members = fleet_members(args.bearings, cfg, settings, dented=args.dented)
+            FleetSim([SimNode(session, c, s) for c, s in members], threads=args.threads).run(stop)
     return 0
 
 

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from twin.config import BearingConfig
+from twin.config import BearingConfig, Defect
 from twin.errors import TwinError
 from twin.physics.contact import RPM
 from twin.physics.paper import DEFAULT_LOAD
@@ -127,6 +130,30 @@ class SimNode:
             if stop.wait(0.01):
                 return
 
+    @property
+    def sim_end(self) -> float:
+        """Simulated time (s) at the end of the last integrated block: it is "measured" by then."""
+        return self.sim.sample * self.cfg.sample_period
+
+    def integrate(self) -> Any:
+        """The next block (a :class:`twin.physics.simulator.SampleBlock`) under the profile at the shaft speed."""
+        n = self.s.block
+        f = self.profile.forces(self.sim.sample, n, self.cfg.sample_period)
+        return self.sim.advance(f, self.s.shaft_speeds(self.sim.sample, n, self.cfg.sample_period))
+
+    def publish(self, block: Any, pub_state: zenoh.Publisher, pub_truth: zenoh.Publisher, t_start: float) -> None:
+        """Publish an integrated block's state and truth with the next seq; ``t_start`` (monotonic s) is when the
+        stream started (for the lag)."""
+        now = time.time()
+        state = wire.state_message(self.s.bearing_id, self.seq, self.cfg, block, sent=now)
+        pub_state.put(wire.encode(state))
+        pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
+        with self._lock:
+            self.seq += 1
+            self.shaft_speed = float(block.shaft_speed[-1])
+            if self.s.speed > 0:
+                self.lag = max(0.0, (time.monotonic() - t_start) * self.s.speed - self.sim_end)
+
     def run(self, stop: threading.Event) -> int:
         """Publish until ``stop`` is set or ``duration`` is reached; returns the blocks published."""
         bid, n = self.s.bearing_id, self.s.block
@@ -141,25 +168,83 @@ class SimNode:
             t_start = time.monotonic()
             stats_tick = Ticker(self.s.stats_period, start=t_start)
             while not stop.is_set() and (total is None or self.seq < total):
-                f = self.profile.forces(self.sim.sample, n, self.cfg.sample_period)
-                block = self.sim.advance(f, self.s.shaft_speeds(self.sim.sample, n, self.cfg.sample_period))
-                sim_end = self.sim.sample * self.cfg.sample_period  # the block is "measured" by then
+                block = self.integrate()
                 if self.s.speed > 0:
-                    wait = t_start + sim_end / self.s.speed - time.monotonic()
+                    wait = t_start + self.sim_end / self.s.speed - time.monotonic()
                     if wait > 0 and stop.wait(wait):
                         break
-                now = time.time()
-                state = wire.state_message(bid, self.seq, self.cfg, block, sent=now)
-                pub_state.put(wire.encode(state))
-                pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now)))
-                with self._lock:
-                    self.seq += 1
-                    self.shaft_speed = float(block.shaft_speed[-1])
-                    if self.s.speed > 0:
-                        self.lag = max(0.0, (time.monotonic() - t_start) * self.s.speed - sim_end)
+                self.publish(block, pub_state, pub_truth, t_start)
                 if stats_tick.due():
                     st = self.stats()
                     log.info("published %d blocks, sim time %.3f s, %.0f rpm, lag %.1f ms",
                              st["blocks"], st["sim_time"], st["rpm"], st["lag_s"] * 1e3)
         log.info("stopped after %d blocks (%d samples)", self.seq, self.seq * n)
         return self.seq
+
+
+def fleet_members(n: int, cfg: BearingConfig, base: SimSettings, dented: bool = False,
+                  prefix: str = defaults.FLEET_PREFIX) -> list[tuple[BearingConfig, SimSettings]]:
+    """The (configuration, settings) of each of ``n`` bearings ``<prefix>0`` .. ``<prefix>{n-1}``: ``base`` with
+    the deterministic load and speed spread of :data:`twin.service.defaults.FLEET_LOAD_SPREAD` and
+    :data:`~twin.service.defaults.FLEET_SPEED_SPREAD`; ``dented``: the last one has the outer-race dent
+    :data:`~twin.service.defaults.FLEET_DENT`."""
+    if n < 1:
+        raise TwinError(f"a fleet needs at least 1 bearing, got {n}")
+    (l0, l1), (s0, s1) = defaults.FLEET_LOAD_SPREAD, defaults.FLEET_SPEED_SPREAD
+    out = []
+    for i in range(n):
+        u = (i + 0.5) / n
+        c = cfg
+        if dented and i == n - 1:
+            c = cfg.replace(defects=(*cfg.defects, Defect.from_dict(defaults.FLEET_DENT)))
+        out.append((c, dataclasses.replace(base, bearing_id=wire.check_bearing_id(f"{prefix}{i}"),
+                                           load=base.load * (l0 + u * (l1 - l0)),
+                                           shaft_speed=base.shaft_speed * (s1 - u * (s1 - s0)))))
+    return out
+
+
+class FleetSim:
+    """Several simulated bearings in one process: one :class:`SimNode` each (its own streams, token and info),
+    integrated in turn (or on ``threads`` threads: the kernel releases the GIL) and published block by block on one
+    clock. Every bearing has the same sample period, block and duration."""
+
+    def __init__(self, nodes: list[SimNode], threads: int = 1):
+        if not nodes:
+            raise TwinError("a fleet simulator needs at least one bearing")
+        rates = {(m.cfg.sample_period, m.s.block, m.s.duration, m.s.speed) for m in nodes}
+        if len(rates) != 1:
+            raise TwinError("the bearings of one fleet simulator need one sample period, block, duration and speed")
+        self.nodes, self.threads = nodes, max(1, int(threads))
+
+    def run(self, stop: threading.Event) -> int:
+        """Publish until ``stop`` is set or the duration is reached; returns the blocks published per bearing."""
+        first = self.nodes[0]
+        with ExitStack() as stack:
+            pubs = []
+            for m in self.nodes:
+                rt = stack.enter_context(NodeRuntime(m.session, "sim", m.s.bearing_id, m._info,
+                                                     publishes=("state", "truth")))
+                pubs.append((rt.publisher("state"), rt.publisher("truth")))
+            first._wait_for_subscribers(tuple(p for pair in pubs for p in pair), stop)
+            pool = stack.enter_context(ThreadPoolExecutor(self.threads)) if self.threads > 1 else None
+            total = first.s.blocks(first.cfg)
+            log.info("publishing %s blocks of %d samples at %.6g Hz for %d bearings (%s)",
+                     "endless" if total is None else total, first.s.block, 1 / first.cfg.sample_period,
+                     len(self.nodes), ", ".join(f"{m.s.bearing_id} {m.s.load:.0f} N {m.s.shaft_speed / RPM:.0f} rpm"
+                                                f"{' dented' if m.cfg.defects else ''}" for m in self.nodes))
+            t_start = time.monotonic()
+            stats_tick = Ticker(first.s.stats_period, start=t_start)
+            while not stop.is_set() and (total is None or first.seq < total):
+                blocks = list(pool.map(SimNode.integrate, self.nodes)) if pool else [m.integrate() for m in self.nodes]
+                if first.s.speed > 0:
+                    wait = t_start + first.sim_end / first.s.speed - time.monotonic()
+                    if wait > 0 and stop.wait(wait):
+                        break
+                for m, block, (ps, pt) in zip(self.nodes, blocks, pubs, strict=True):
+                    m.publish(block, ps, pt, t_start)
+                if stats_tick.due():
+                    st = first.stats()
+                    log.info("published %d blocks of %d bearings, sim time %.3f s, lag %.1f ms", st["blocks"],
+                             len(self.nodes), st["sim_time"], max(m.lag for m in self.nodes) * 1e3)
+        log.info("stopped after %d blocks per bearing", first.seq)
+        return first.seq

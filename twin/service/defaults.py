@@ -37,3 +37,15 @@ MONITOR_WINDOW = 3.0
 MONITOR_PERIOD = 1.0
 S0_LIMIT = 2.0
 DETECTOR_MODES = ("envelope", "raw", "auto")
+#: a fleet (``twin up --bearings N``, ``twin-sim --bearings N``): bearing ids FLEET_PREFIX + 0 .. N-1; bearing i of N
+#: runs at u_i = (i + 1/2) / N of the spread: load F0 x (FLEET_LOAD_SPREAD[0] + u_i x its width) (0.5 to 1.5 F0,
+#: ascending) and shaft speed rpm x (FLEET_SPEED_SPREAD[1] - u_i x its width) (1.5 to 0.5 rpm, descending); one
+#: bearing alone runs at F0 and rpm
+FLEET_PREFIX = "b"
+FLEET_LOAD_SPREAD = (0.5, 1.5)
+FLEET_SPEED_SPREAD = (0.5, 1.5)
+#: the dent of ``--dented`` (the fleet's last bearing): examples/bearing_with_dent.toml's, an outer-race dent at the
+#: top (angle pi/2 rad) 1 mm long (m) and 10 um deep (m)
+FLEET_DENT = {"kind": "outer", "angle": 1.5707963267948966, "length": 1e-3, "depth": 1e-5}
+#: the id a fleet node (inference, recorder, monitor) announces itself under: twin/alive/<id>/<node>, twin/info/<id>
+FLEET_NODE_ID = "fleet"
