@@ -396,6 +396,8 @@ class InferNode:
             with self._lock:
                 if cfg is None:
                     s.expire(now)
+                    if s.held:
+                        self.directory.request(s.bearing_id)  # again (rate-limited): a query may find no queryable yet
                     continue
                 s.cfg = cfg
                 out += [(wire.key("state", s.bearing_id), p) for _, p in s.held]

@@ -26,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--dented", action="store_true",
                    help="with --bearings: the last bearing has an outer-race dent at the top (1 mm x 10 um, "
                         "as examples/bearing_with_dent.toml)")
+    g.add_argument("--prefix", type=node_cli.bearing_id, default=defaults.FLEET_PREFIX, metavar="P",
+                   help=f"with --bearings: the ids are P0 .. P<N-1> (default {defaults.FLEET_PREFIX}; one prefix per "
+                        "inference shard, e.g. --select 'twin/state/P$*')")
     g.add_argument("--threads", type=positive_int, default=1, metavar="N",
                    help="with --bearings: integrate the bearings on N threads (default 1)")
     return p
@@ -45,7 +48,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.bearings is None:
             SimNode(session, cfg, settings).run(stop)
         else:
-            members = fleet_members(args.bearings, cfg, settings, dented=args.dented)
+            members = fleet_members(args.bearings, cfg, settings, dented=args.dented, prefix=args.prefix)
             FleetSim([SimNode(session, c, s) for c, s in members], threads=args.threads).run(stop)
     return 0
 

@@ -29,7 +29,7 @@ log = logging.getLogger("twin.fleet")
 STATE_SELECTOR = "twin/state/**"
 #: s a configuration query waits for the simulator's reply, and the least time between two queries of one id
 INFO_TIMEOUT_S = 1.0
-INFO_RETRY_S = 0.5
+INFO_RETRY_S = 0.25
 #: liveliness tokens of every simulator (``twin/alive/<id>/sim``)
 SIM_TOKENS = "twin/alive/*/sim"
 
@@ -72,6 +72,8 @@ class ConfigDirectory:
         self.session, self.accept, self.timeout, self.retry = session, accept, timeout, retry
         self._configs: dict[str, BearingConfig] = {}
         self._asked: dict[str, float] = {}  # id -> monotonic time of its last query
+        self._alive: set[str] = set()  # ids whose simulator's token is up: asked again until they answer
+        self._closed = False
         self._lock = threading.Lock()
         self._watch: zenoh.Subscriber | None = None
         #: queries sent, and bad or missing simulator replies (each logged)
@@ -86,6 +88,9 @@ class ConfigDirectory:
 
     def close(self) -> None:
         """Stop watching (queries in flight are ignored when they answer)."""
+        with self._lock:
+            self._alive.clear()
+            self._closed = True
         watch, self._watch = self._watch, None
         if watch is not None:
             watch.undeclare()
@@ -117,7 +122,7 @@ class ConfigDirectory:
     def request(self, bearing_id: str) -> None:
         """Ask ``twin/info/<id>`` for the simulator's configuration, unless asked less than ``retry`` s ago; returns
         at once (the reply is stored when it comes)."""
-        if self.session is None or not self.accept(bearing_id):
+        if self.session is None or self._closed or not self.accept(bearing_id):
             return
         now = time.monotonic()
         with self._lock:
@@ -125,8 +130,9 @@ class ConfigDirectory:
                 return
             self._asked[bearing_id] = now
             self.queries += 1
+        handler = zenoh.handlers.Callback(self._on_reply, lambda: self._on_done(bearing_id))
         try:
-            self.session.get(wire.key("info", bearing_id), self._on_reply, target=zenoh.QueryTarget.ALL,
+            self.session.get(wire.key("info", bearing_id), handler, target=zenoh.QueryTarget.ALL,
                              consolidation=zenoh.ConsolidationMode.NONE, timeout=self.timeout)
         except zenoh.ZError as exc:  # a closing session: the next block asks again
             log.warning("cannot query the configuration of bearing %s: %s", bearing_id, exc)
@@ -134,12 +140,26 @@ class ConfigDirectory:
     # -- Zenoh callbacks: store only, never raise ------------------------------------------------------------------
     def _on_token(self, sample: zenoh.Sample) -> None:
         try:
-            if sample.kind == zenoh.SampleKind.PUT:
-                bid = str(sample.key_expr).split("/")[2]
-                if wire.check_bearing_id(bid) and self.get(bid) is None:
-                    self.request(bid)
+            bid = wire.check_bearing_id(str(sample.key_expr).split("/")[2])
+            with self._lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._alive.add(bid)
+                else:
+                    self._alive.discard(bid)
+            if sample.kind == zenoh.SampleKind.PUT and self.get(bid) is None:
+                self.request(bid)
         except Exception as exc:  # noqa: BLE001  # a bad token must not kill Zenoh's callback thread
             log.warning("ignoring liveliness token %s: %s", sample.key_expr, exc)
+
+    def _on_done(self, bearing_id: str) -> None:
+        """A query has ended: a live simulator that has not answered yet (its info queryable is declared after its
+        token, so the first query may find none) is asked again ``retry`` s later."""
+        with self._lock:
+            again = bearing_id in self._alive and bearing_id not in self._configs
+        if again:
+            timer = threading.Timer(self.retry, self.request, args=(bearing_id,))
+            timer.daemon = True
+            timer.start()
 
     def _on_reply(self, reply: zenoh.Reply) -> None:
         try:

@@ -1,0 +1,190 @@
+"""A fleet of bearings: one inference node over a key-expression selector, shards, and a two-router Zenoh mesh."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import numpy as np
+import pytest
+from livehelp import ExactEstimator, free_port, node_thread, router, session, wait_for
+
+from infer_node.node import HOLD_BLOCKS, InferNode, model_key
+from sim_node.node import FleetSim, SimNode, SimSettings, fleet_members
+from twin.config import BearingConfig
+from twin.errors import TwinError
+from twin.physics.contact import RPM
+from twin.physics.simulator import Simulator
+from twin.service import defaults, fleet, wire, zenoh_io
+
+CFG = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
+BLOCK = 20
+
+
+def state_payloads(bid: str, cfg: BearingConfig, blocks: int, load: float = 13e3) -> list[bytes]:
+    """``blocks`` encoded state blocks of a stationary bearing ``bid`` under a constant downward load."""
+    sim = Simulator(cfg, max_load=load)
+    out = []
+    for seq in range(blocks):
+        block = sim.advance(np.tile([0.0, -load], (BLOCK, 1)))
+        out.append(wire.encode(wire.state_message(bid, seq, cfg, block, sent=time.time())))
+    return out
+
+
+def test_fleet_members_spread_and_dent():
+    """Loads ascend 0.5 -> 1.5 F0 and speeds descend 1.5 -> 0.5 x rpm at u = (i + 1/2)/N; one bearing is the base."""
+    base = SimSettings(load=10e3, shaft_speed=3000 * RPM)
+    m = fleet_members(4, CFG, base, dented=True)
+    assert [s.bearing_id for _, s in m] == ["b0", "b1", "b2", "b3"]
+    np.testing.assert_allclose([s.load for _, s in m], [6250, 8750, 11250, 13750])
+    np.testing.assert_allclose([s.shaft_speed / RPM for _, s in m], [4125, 3375, 2625, 1875])
+    assert [len(c.defects) for c, _ in m] == [0, 0, 0, 1] and m[3][0].defects[0].kind == "outer"
+    (c1, s1), = fleet_members(1, CFG, base, prefix="line1-")
+    assert (s1.bearing_id, s1.load, s1.shaft_speed, c1) == ("line1-0", 10e3, 3000 * RPM, CFG)
+    with pytest.raises(TwinError):
+        fleet_members(0, CFG, base)
+
+
+def test_selectors_and_keys():
+    assert fleet.check_selector("twin/state/**") == "twin/state/**"
+    assert fleet.check_selector("twin/state/b1$*") == "twin/state/b1$*"
+    for bad in ("twin/state/b1*", "twin/truth/**", "twin/state/a/b"):
+        with pytest.raises(TwinError):
+            fleet.check_selector(bad)
+    assert fleet.bearing_of_key("twin/state/b7") == "b7"
+    with pytest.raises(wire.WireError):
+        fleet.bearing_of_key("twin/state/b7/x")
+
+
+def test_one_node_batches_bearings_holds_unknown_configs_and_refuses_misfits():
+    """Offline (no session): blocks of a bearing whose configuration is unknown are held and served once it is
+    learned; blocks of several bearings share one model call per model_key group; a block that does not fit its
+    bearing's configuration is refused with the contract's reason; a shard's node refuses nothing it covers."""
+    est = ExactEstimator()
+    node = InferNode(None, None, est, select="twin/state/**")  # type: ignore[arg-type]
+    z13 = CFG.replace(n_rollers=13)
+    p = {"b0": state_payloads("b0", CFG, 3), "b1": state_payloads("b1", CFG, 3, load=6e3),
+         "b2": state_payloads("b2", z13, 3)}
+    assert node.handle_batch([("twin/state/b0", p["b0"][0])]) == []  # no configuration yet: held
+    assert node.streams["b0"].held and node.rejects.total == 0
+    for bid, cfg in (("b0", CFG), ("b1", CFG), ("b2", z13)):
+        node.directory.learn(bid, cfg)
+    released = node._released()
+    assert [k for k, _ in released] == ["twin/state/b0"]
+    est.calls.clear()
+    out = node.handle_batch(released + [("twin/state/b1", p["b1"][0]), ("twin/state/b2", p["b2"][0])])
+    assert [b for b, _, _ in out] == ["b0", "b1", "b2"]
+    assert est.calls == [2 * BLOCK, BLOCK]  # b0 + b1 in one call (same model key), b2 (Z = 13) in its own
+    for bid, loads, rings in out:
+        ld = wire.decode(loads, kind="roller_loads", bearing_id=bid)
+        assert ld.seq == 0 and ld.n == BLOCK and wire.decode(rings, kind="ring_forces").bearing_id == bid
+    exact = {b: ExactEstimator().predict(c, *(wire.decode(p[b][0])[k] for k in
+                                             ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext")),
+                                         roller_angles=wire.decode(p[b][0])["roller_angles"])
+             for b, c in (("b0", CFG), ("b1", CFG), ("b2", z13))}
+    for bid, loads, _ in out:
+        np.testing.assert_allclose(wire.decode(loads)["roller_loads"], exact[bid].roller_loads, rtol=1e-12)
+    # misfits: b2's block sent as b0 (wrong roller count for b0), a repeated seq, a bad key
+    bad = node.handle_batch([("twin/state/b0", p["b2"][1].replace(b'"b2"', b'"b0"')),
+                             ("twin/state/b1", p["b1"][0]), ("twin/x", p["b0"][1])])
+    assert bad == [] and dict(node.rejects.counts) == {"wrong_rollers": 1, "duplicate_seq": 1, "bad_field": 1}
+    assert node.streams["b0"].counts == {"wrong_rollers": 1} and node.streams["b1"].counts == {"duplicate_seq": 1}
+    # later blocks are not lost
+    assert [b for b, _, _ in node.handle_batch([("twin/state/b0", p["b0"][1]), ("twin/state/b1", p["b1"][1])])] \
+        == ["b0", "b1"]
+    st = node.stats()
+    assert st["blocks"] == 5 and st["bearings"] == ["b0", "b1", "b2"] and node.bearing_stats("b1")["blocks"] == 2
+    assert model_key(CFG) == model_key(CFG.replace(sample_period=2e-5)) != model_key(z13)
+
+
+def test_unknown_configuration_refused_after_the_hold():
+    node = InferNode(None, None, ExactEstimator(), select="twin/state/**")  # type: ignore[arg-type]
+    pay = state_payloads("b5", CFG, 1)[0]
+    for _ in range(HOLD_BLOCKS + 3):
+        node.handle_batch([("twin/state/b5", pay)])
+    assert dict(node.rejects.counts) == {"unknown_config": 3} and len(node.streams["b5"].held) == HOLD_BLOCKS
+    node.max_bearings = 1
+    node.handle_batch([("twin/state/b6", pay)])
+    assert node.rejects.counts["too_many_bearings"] == 1
+
+
+def _collect(arrived: list, got: dict) -> None:
+    """Decode what the callback subscriber received: (kind, bearing) -> [(seq, latency s from sent to arrival)]."""
+    for key, payload, t in arrived:
+        msg = wire.decode(payload, kind=wire.kind_of_key(key))
+        got.setdefault((msg.kind, msg.bearing_id), []).append((msg.seq, t - msg.sent))
+
+
+@contextlib.contextmanager
+def mesh(port_a: int, port_b: int):
+    """Two Zenoh routers on loopback, B connected to A (router to router)."""
+    with router(port_a):
+        b = zenoh_io.open_session(zenoh_io.ZenohOptions(mode="router", listen=(f"tcp/127.0.0.1:{port_b}",),
+                                                        connect=(f"tcp/127.0.0.1:{port_a}",)))
+        try:
+            yield
+        finally:
+            b.close()
+
+
+def test_fleet_across_a_two_router_mesh_every_block_answered_exactly_once():
+    """Two fleets (prefixes a, c) and two inference shards (twin/state/a$*, twin/state/c$*), each shard on the
+    other fleet's router: every state block of every bearing is answered exactly once, by its shard, in order,
+    with the configuration learned over the mesh, and within a bounded latency."""
+    pa, pb = free_port(), free_port()
+    ea, eb = f"tcp/127.0.0.1:{pa}", f"tcp/127.0.0.1:{pb}"
+    blocks, per_fleet = 15, 3
+    base = SimSettings(speed=1.0, block=BLOCK, duration=blocks * BLOCK * CFG.sample_period, shaft_speed=3000 * RPM,
+                       wait_subscribers=10.0)
+    got: dict = {}
+    with mesh(pa, pb), session(ea) as s_sim_a, session(eb) as s_sim_c, session(eb) as s_inf_a, \
+            session(ea) as s_inf_c, session(ea) as s_cli:
+        arrived: list = []
+        sub = s_cli.declare_subscriber("twin/*/**", lambda smp: arrived.append(
+            (str(smp.key_expr), smp.payload.to_bytes(), time.time())))
+        inf_a = InferNode(s_inf_a, None, ExactEstimator(), bearing_id="shard-a", select="twin/state/a$*")
+        inf_c = InferNode(s_inf_c, None, ExactEstimator(), bearing_id="shard-c", select="twin/state/c$*")
+        sims = [FleetSim([SimNode(s, c, m) for c, m in fleet_members(per_fleet, CFG, base, prefix=prefix)])
+                for s, prefix in ((s_sim_a, "a"), (s_sim_c, "c"))]
+        with node_thread(inf_a.run), node_thread(inf_c.run):
+            assert wait_for(lambda: {"shard-a", "shard-c"} <= {
+                b for b in ("shard-a", "shard-c") if "infer" in zenoh_io.query_info(s_cli, b, timeout=0.3)})
+            with node_thread(sims[0].run), node_thread(sims[1].run):
+                assert wait_for(lambda: inf_a.stats()["blocks"] + inf_c.stats()["blocks"] == 2 * per_fleet * blocks,
+                                timeout=60), (inf_a.stats(), inf_c.stats())
+                time.sleep(0.3)
+            info = zenoh_io.query_info(s_cli, "c1")
+        sub.undeclare()
+    _collect(arrived, got)
+    ids = [f"{p}{i}" for p in "ac" for i in range(per_fleet)]
+    for bid in ids:
+        for kind in ("state", "roller_loads", "ring_forces"):
+            assert [s for s, _ in got[(kind, bid)]] == list(range(blocks)), (kind, bid)  # each once, in order
+    assert inf_a.stats()["bearings"] == ["a0", "a1", "a2"] and inf_c.stats()["bearings"] == ["c0", "c1", "c2"]
+    assert inf_a.rejects.total == inf_c.rejects.total == 0
+    lat = np.array([lag for bid in ids for _, lag in got[("roller_loads", bid)]])
+    print(f"mesh latency p50 {np.median(lat) * 1e3:.1f} ms, max {lat.max() * 1e3:.1f} ms")
+    assert lat.max() < 2.0, lat.max()  # bounded: no block waits for a timeout or a retry
+    assert info["infer"]["stats"]["blocks"] == blocks and info["infer"]["stats"]["configured"]  # c1's own counters
+
+
+def test_fleet_directory_learns_from_the_simulators_info():
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    base = SimSettings(speed=0, block=BLOCK, duration=BLOCK * CFG.sample_period, wait_subscribers=0)
+    members = fleet_members(2, CFG, base, dented=True)
+    with router(port), session(ep) as s_sim, session(ep) as s_dir:
+        d = fleet.ConfigDirectory(s_dir).start()
+        try:
+            from contextlib import ExitStack
+
+            from twin.service.node import NodeRuntime
+            with ExitStack() as stack:
+                for c, m in members:
+                    node = SimNode(s_sim, c, m)
+                    stack.enter_context(NodeRuntime(s_sim, "sim", m.bearing_id, node._info, publishes=("state",)))
+                assert wait_for(lambda: set(d.known()) == {"b0", "b1"}, timeout=10)
+        finally:
+            d.close()
+    assert d.get("b0") == members[0][0] and d.get("b1").defects == members[1][0].defects
+    assert defaults.FLEET_DENT["kind"] == "outer"
