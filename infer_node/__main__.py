@@ -8,10 +8,9 @@ from collections.abc import Sequence
 
 from infer_node.node import InferNode, load_estimator
 from twin.errors import TwinError
-from twin.service import fleet, node_cli, zenoh_io
+from twin.service import defaults, fleet, node_cli, zenoh_io
 
-#: the id a fleet inference node announces itself under without --name
-FLEET_NAME = "fleet"
+FLEET_NAME = defaults.FLEET_NODE_ID
 
 
 def selector(text: str) -> str:

@@ -188,3 +188,44 @@ def test_fleet_directory_learns_from_the_simulators_info():
             d.close()
     assert d.get("b0") == members[0][0] and d.get("b1").defects == members[1][0].defects
     assert defaults.FLEET_DENT["kind"] == "outer"
+
+
+def _rows(path, entity: str) -> int:
+    from rerun.chunk import RrdReader
+
+    return sum(c.num_rows for c in RrdReader(path).stream().to_chunks()
+               if c.entity_path == "/" + entity and not c.is_static)
+
+
+@pytest.mark.parametrize("per_bearing", [False, True])
+def test_fleet_recorder_one_subtree_or_one_file_per_bearing(tmp_path, per_bearing):
+    """sim (2 bearings) -> fleet infer -> fleet recorder: every sample of both bearings is recorded, paired, under
+    bearings/<id>/ of one file (with a layout tab per bearing) or in <stem>-<id>.rrd with the single layout."""
+    from viz.fleet import FleetRecorder, FleetRecorderNode, moved_blueprint
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    blocks = 6
+    base = SimSettings(speed=1.0, block=BLOCK, duration=blocks * BLOCK * CFG.sample_period, wait_subscribers=10.0)
+    path = tmp_path / "fleet.rrd"
+    with router(port), session(ep) as s_sim, session(ep) as s_inf, session(ep) as s_viz, session(ep) as s_cli:
+        infer = InferNode(s_inf, None, ExactEstimator(), bearing_id="fleet", select="twin/state/**")
+        rec = FleetRecorderNode(s_viz, FleetRecorder(path, per_bearing=per_bearing))
+        with node_thread(infer.run), node_thread(rec.run):
+            assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_cli, "fleet", timeout=0.3)))
+            sim = FleetSim([SimNode(s_sim, c, m) for c, m in fleet_members(2, CFG, base)])
+            with node_thread(sim.run):
+                assert wait_for(lambda: rec.stats()["paired"] == 2 * blocks, timeout=60), rec.stats()
+            info = zenoh_io.query_info(s_cli, "b1")
+    assert info["viz"]["stats"]["paired"] == blocks and info["viz"]["stats"]["missed_blocks"]["state"] == 0
+    assert rec.stats()["rejected_total"] == 0
+    for bid in ("b0", "b1"):
+        if per_bearing:
+            f, root = tmp_path / f"fleet-{bid}.rrd", ""
+        else:
+            f, root = path, f"bearings/{bid}/"
+        assert _rows(f, f"{root}rollers/r07/truth") == _rows(f, f"{root}rollers/r07/pred") == blocks * BLOCK
+        assert _rows(f, f"{root}state/f_ext") == blocks * BLOCK
+    assert not per_bearing or not path.exists()
+    tab = moved_blueprint(CFG, "b3")
+    assert tab.name == "b3" and tab.contents[0].contents[0].origin.startswith("bearings/b3/rollers/")

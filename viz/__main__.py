@@ -8,7 +8,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from twin.service import node_cli, zenoh_io
+from twin.errors import TwinError
+from twin.service import defaults, fleet, node_cli, zenoh_io
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -26,7 +27,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--spawn", action="store_true", help="also start a local Rerun viewer and stream to it")
+    g = p.add_argument_group("fleet")
+    g.add_argument("--select", type=selector, default=None, metavar="KEYEXPR",
+                   help="record every bearing this key expression covers, e.g. 'twin/*/**' (all) or 'twin/*/b1$*', "
+                        "each with the configuration its simulator states on twin/info/<id>, under "
+                        "bearings/<id>/ of one recording with a layout tab per bearing (default: the one bearing "
+                        "of --bearing-id)")
+    g.add_argument("--per-bearing-files", action="store_true",
+                   help="with --select: one recording per bearing, <stem>-<id>.rrd beside --record, each with the "
+                        "single-bearing layout")
+    g.add_argument("--name", type=node_cli.bearing_id, default=defaults.FLEET_NODE_ID, metavar="ID",
+                   help=f"with --select: the id the recorder announces itself under (twin/alive/<ID>/viz, "
+                        f"twin/info/<ID>; default {defaults.FLEET_NODE_ID})")
     return p
+
+
+def selector(text: str) -> str:
+    """argparse type: a ``twin/*/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
+    try:
+        return fleet.check_selector(text, kind="*")
+    except TwinError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -36,6 +57,18 @@ def _run(args: argparse.Namespace) -> int:
     if not args.no_record and args.record.suffix != ".rrd":
         build_parser().error(f"--record must end in .rrd, got {args.record}")
     path = Path(str(args.record).replace("{start}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())))
+    if args.per_bearing_files and (args.select is None or args.no_record):
+        build_parser().error("--per-bearing-files needs --select and a --record path")
+    if args.select is not None:
+        from viz.fleet import FleetRecorder, FleetRecorderNode
+
+        with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
+            stop = zenoh_io.stop_on_signals()
+            recorder = FleetRecorder(None if args.no_record else path, per_bearing=args.per_bearing_files,
+                                     viewer=args.viewer, spawn=args.spawn)
+            FleetRecorderNode(session, recorder, select=args.select, node_id=args.name,
+                              stats_period=args.stats_period).run(stop)
+        return 0
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         recorder = Recorder(cfg, args.bearing_id, None if args.no_record else path, viewer=args.viewer,

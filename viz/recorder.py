@@ -227,23 +227,27 @@ class Recorder:
     """Turns decoded messages into Rerun columns; :meth:`close` flushes the file."""
 
     def __init__(self, cfg: BearingConfig, bearing_id: str, path: Path | None, viewer: str | None = None,
-                 spawn: bool = False, q_range: float | None = None, restart_silence: float = RESTART_SILENCE_S):
-        if path is None and viewer is None and not spawn:
+                 spawn: bool = False, q_range: float | None = None, restart_silence: float = RESTART_SILENCE_S,
+                 stream: Any = None):
+        if path is None and viewer is None and not spawn and stream is None:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
         self.cfg, self.bearing_id = cfg, bearing_id
         #: the drawing's colour scale, 0..q_range N (fixed for the whole recording)
         self.q_range = load_range(cfg) if q_range is None else float(q_range)
-        self.rec = rr.RecordingStream("bearing-twin")
-        self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
-        sinks: list[Any] = []
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
-        if spawn:
-            self.rec.spawn(connect=False)
-        if viewer is not None or spawn:
-            sinks.append(rr.GrpcSink(viewer) if viewer else rr.GrpcSink())
-        self.rec.set_sinks(*sinks, default_blueprint=blueprint(cfg, self.q_range))
+        if stream is not None:  # a part of a shared recording (viz.fleet: one entity subtree per bearing)
+            self.rec = stream
+        else:
+            self.rec = rr.RecordingStream("bearing-twin")
+            self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
+            sinks: list[Any] = []
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                sinks.append(rr.FileSink(str(path)))
+            if spawn:
+                self.rec.spawn(connect=False)
+            if viewer is not None or spawn:
+                sinks.append(rr.GrpcSink(viewer) if viewer else rr.GrpcSink())
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint(cfg, self.q_range))
         self.path = path
         self.trackers = {k: SeqTracker(restart_silence=restart_silence) for k in wire.KINDS}
         self.counts: Counter[str] = Counter()  # blocks logged per kind

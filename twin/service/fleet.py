@@ -29,7 +29,7 @@ log = logging.getLogger("twin.fleet")
 STATE_SELECTOR = "twin/state/**"
 #: s a configuration query waits for the simulator's reply, and the least time between two queries of one id
 INFO_TIMEOUT_S = 1.0
-INFO_RETRY_S = 0.25
+INFO_RETRY_S = 0.05
 #: liveliness tokens of every simulator (``twin/alive/<id>/sim``)
 SIM_TOKENS = "twin/alive/*/sim"
 
