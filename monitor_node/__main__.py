@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from twin.argtypes import nonneg_float, positive_float
+from twin.errors import TwinError
 from twin.service import defaults, node_cli, zenoh_io
 
 
@@ -31,7 +32,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spectrum searched for defect lines: envelope (band-passed residual), raw (the residual's "
                         "own spectrum, lines folded: slow streams), auto (envelope where the sample rate allows its "
                         "band, else raw; default)")
+    g = p.add_argument_group("fleet")
+    g.add_argument("--select", type=selector, default=None, metavar="KEYEXPR",
+                   help="monitor every bearing this key expression covers, e.g. 'twin/state/**' or 'twin/state/b1$*', "
+                        "each with the configuration its simulator states on twin/info/<id> and on its own keys "
+                        "(default: the one bearing of --bearing-id)")
+    g.add_argument("--name", type=node_cli.bearing_id, default=defaults.FLEET_NODE_ID, metavar="ID",
+                   help=f"with --select: the id the monitor announces itself under (default {defaults.FLEET_NODE_ID})")
     return p
+
+
+def selector(text: str) -> str:
+    """argparse type: a ``twin/state/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
+    from twin.service import fleet
+
+    try:
+        return fleet.check_selector(text)
+    except TwinError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -44,6 +62,12 @@ def _run(args: argparse.Namespace) -> int:
                                diagnosis=DiagnosisSettings(mode=args.detector))
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
+        if args.select is not None:
+            from monitor_node.node import FleetMonitor
+
+            FleetMonitor(session, settings, select=args.select, node_id=args.name,
+                         stats_period=args.stats_period).run(stop)
+            return 0
         MonitorNode(session, cfg, settings, bearing_id=args.bearing_id, stats_period=args.stats_period).run(stop)
     return 0
 

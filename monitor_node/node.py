@@ -11,7 +11,7 @@ import zenoh
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
-from twin.service import defaults, wire
+from twin.service import defaults, fleet, wire
 from twin.service.monitoring import STREAMS, Monitor, MonitorSettings
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import RESTART_SILENCE_S, Rejects
@@ -136,3 +136,56 @@ class MonitorNode:
                              "%.3g, rejected %d %s", st["paired"], st["unpaired"], st["published"]["health"],
                              st["published"]["alerts"], "-" if st["min_s0"] is None else f"{st['min_s0']:.2f}",
                              st["findings"] or "none", st["life_consumed"], st["rejected_total"], st["rejected"])
+
+
+class FleetMonitor:
+    """One :class:`MonitorNode` per bearing that ``select`` (``twin/state/<ids>``) covers, each in its own thread of
+    this process with its own keys, token and info, started once the bearing's simulator has stated its
+    configuration (:class:`twin.service.fleet.ConfigDirectory`); announced as ``node_id`` for the whole fleet."""
+
+    def __init__(self, session: zenoh.Session, settings: MonitorSettings | None = None,
+                 select: str = fleet.STATE_SELECTOR, node_id: str = defaults.FLEET_NODE_ID,
+                 stats_period: float = defaults.STATS_PERIOD, poll: float = 0.1):
+        self.session, self.settings, self.node_id = session, settings or MonitorSettings(), node_id
+        self.select = fleet.check_selector(select)
+        self.stats_period, self.poll = stats_period, poll
+        self.directory = fleet.ConfigDirectory(session, accept=self._covers)
+        self.nodes: dict[str, MonitorNode] = {}
+        self._threads: list[threading.Thread] = []
+        self.started = time.time()
+
+    def _covers(self, bearing_id: str) -> bool:
+        return zenoh.KeyExpr(self.select).intersects(zenoh.KeyExpr(wire.key("state", bearing_id)))
+
+    def stats(self) -> dict[str, Any]:
+        """The bearings monitored, health documents and rejects summed over them, and each bearing's stats."""
+        per = {b: n.stats() for b, n in list(self.nodes.items())}
+        return {"bearings": sorted(per), "published": {k: sum(s["published"][k] for s in per.values())
+                                                        for k in wire.MONITOR_KINDS},
+                "rejected_total": sum(s["rejected_total"] for s in per.values()),
+                "uptime_s": time.time() - self.started, "per_bearing": per}
+
+    def _info(self) -> bytes:
+        return wire.info_payload("monitor", self.node_id, BearingConfig(), None, self.stats())
+
+    def run(self, stop: threading.Event) -> None:
+        """Monitor every covered bearing until ``stop`` is set (then stop and join each bearing's thread)."""
+        try:
+            with NodeRuntime(self.session, "monitor", self.node_id, self._info), self.directory:
+                log.info("monitoring the bearings of %s", self.select)
+                while not stop.wait(self.poll):
+                    for bid, cfg in self.directory.known().items():
+                        if bid not in self.nodes and self._covers(bid):
+                            self._start(bid, cfg, stop)
+        finally:
+            for th in self._threads:
+                th.join(timeout=10)
+
+    def _start(self, bid: str, cfg: BearingConfig, stop: threading.Event) -> None:
+        node = MonitorNode(self.session, cfg, self.settings, bearing_id=bid, stats_period=self.stats_period,
+                           sample_period=cfg.sample_period)
+        self.nodes[bid] = node
+        th = threading.Thread(target=node.run, args=(stop,), name=f"monitor-{bid}", daemon=True)
+        th.start()
+        self._threads.append(th)
+        log.info("monitoring bearing %s", bid)

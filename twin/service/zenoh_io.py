@@ -178,6 +178,24 @@ def query_info(session: zenoh.Session, bearing_id: str, timeout: float = 1.0) ->
     return out
 
 
+def query_all_info(session: zenoh.Session, selector: str = "twin/info/**",
+                   timeout: float = 1.0) -> dict[tuple[str, str], dict[str, Any]]:
+    """Every node's reply on ``selector`` (a fleet: all bearings), by (bearing id, node); bad replies are skipped."""
+    out = {}
+    replies = session.get(selector, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                          timeout=timeout)
+    for r in replies:
+        if r.ok is None:
+            continue
+        try:
+            doc = wire.decode_info(r.ok.payload.to_bytes())
+        except TwinError as exc:
+            log.warning("ignoring bad info reply: %s", exc)
+            continue
+        out[(doc["bearing_id"], doc["node"])] = doc
+    return out
+
+
 def stop_on_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM, so nodes finish their block, flush and close."""
     stop = threading.Event()
