@@ -229,3 +229,47 @@ def test_fleet_recorder_one_subtree_or_one_file_per_bearing(tmp_path, per_bearin
     assert not per_bearing or not path.exists()
     tab = moved_blueprint(CFG, "b3")
     assert tab.name == "b3" and tab.contents[0].contents[0].origin.startswith("bearings/b3/rollers/")
+
+
+def test_twin_up_fleet_answers_every_block_of_every_bearing(tmp_path):
+    """`twin up --bearings 3 --dented` as processes, seen from an outside client: every block of every bearing is
+    answered exactly once; the summary's table has each bearing, its spread speed and the dent found on b2 only; the
+    recording has each bearing's subtree."""
+    import os
+    import subprocess
+    import sys
+
+    import zenoh
+    from test_twin_up import open_client
+
+    port, n, duration, block = free_port(), 3, 2.0, 50
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--bearings", str(n), "--dented", "--port", str(port),
+           "--record", str(tmp_path / "fleet.rrd"), "--duration", str(duration), "--block", str(block)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        client = open_client(f"tcp/127.0.0.1:{port}")
+        try:
+            sub = client.declare_subscriber("twin/roller_loads/**", zenoh.handlers.FifoChannel(10000))
+            out, err = proc.communicate(timeout=150)
+            seqs: dict[str, list[int]] = {}
+            while (s := sub.try_recv()) is not None:
+                m = wire.decode(s.payload.to_bytes(), kind="roller_loads")
+                seqs.setdefault(m.bearing_id, []).append(m.seq)
+        finally:
+            client.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, f"twin up failed:\n{out}\n{err}"
+    blocks = round(duration * 1000 / block)
+    assert seqs == {f"b{i}": list(range(blocks)) for i in range(n)}
+    lines = out.splitlines()
+    table = lines[lines.index("twin up: per bearing:") + 2:][:n]
+    rows = [ln.split() for ln in table]
+    assert [r[0] for r in rows] == ["b0", "b1", "b2"] and [r[1] for r in rows] == ["4000", "3000", "2000"]
+    assert all(r[2] == r[3] == r[6] == str(blocks) and r[7] == "0" for r in rows), table
+    assert [r[-1] for r in rows] == ["none", "none", "outer"], table
+    for i in range(n):
+        assert _rows(tmp_path / "fleet.rrd", f"bearings/b{i}/rollers/r07/pred") == blocks * block
