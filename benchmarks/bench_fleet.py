@@ -1,0 +1,274 @@
+"""How many bearings at 1 kHz each does one inference node (one core) keep up with?
+
+    .venv/bin/python benchmarks/bench_fleet.py [--bearings 1 5 10 20 40] [--duration S] [--sample-rate HZ]
+                                               [--block N] [--twin-up]
+
+Default (feed): a Zenoh router in this process, the inference node as its own process
+(``python -m infer_node --select twin/state/**``: the fused pass on one thread), and a feeder in this
+process that plays N bearings in real time (each at --sample-rate, blocks of --block, the fleet's load and
+speed spread of ``twin up --bearings N``), answering ``twin/info/<id>`` as their simulator would. The
+blocks are simulated once before the run (1 s per bearing, replayed with seq and t0 running on), so the
+feeder costs little of the machine: what is measured is the inference node. An outside client (a
+subscriber in this process) counts every roller_loads answer per bearing and seq.
+
+``--twin-up``: runs ``twin up --bearings N --sample-rate HZ --duration S`` instead (the fleet simulator,
+inference, recorder and monitor as processes) and counts from an outside client the same way.
+
+Per N it prints: blocks expected, answered (exactly once each), duplicates, latency from a block's
+publication to its answer's arrival (p50 / p99 / max), the inference process's CPU seconds per second
+of stream (its share of one core at real time: on a busy machine the work takes longer but costs the
+same) and the bearings one core would carry at that cost (N / share), and whether it keeps up: every
+block answered once and p99 under two block periods. The load average (1 min) before/after is printed
+beside each row: the latencies are only meaningful on a quiet machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from sim_node.node import SimSettings, fleet_members
+from twin.config import BearingConfig
+from twin.physics.contact import RPM
+from twin.physics.paper import DEFAULT_LOAD
+from twin.physics.simulator import Simulator
+from twin.service import defaults, wire, zenoh_io
+from twin.service.node import NodeRuntime
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the replayed stretch of each bearing (s of stream), simulated before the run
+REPLAY_S = 1.0
+#: RK4 step of the replayed blocks (s): at 1 kHz within 4e-7 of a 1 us step, and a third of the default's cost
+REPLAY_STEP = 5e-6
+#: the header fields of an answer, read without parsing its arrays (orjson writes them first)
+_HEAD = re.compile(rb'"bearing_id":"([^"]+)","seq":(\d+)')
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def children(parent: int, module: str) -> list[int]:
+    """Child processes of ``parent`` running ``module``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if ppid == parent and module.encode() in cmd:
+            out.append(int(d.name))
+    return out
+
+
+class Answers:
+    """The outside client: arrival time of each (bearing, seq) answer on roller_loads, and duplicates."""
+
+    def __init__(self, session: zenoh.Session):
+        self.arrived: dict[tuple[str, int], float] = {}
+        self.duplicates = 0
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber("twin/roller_loads/**", self._on)
+
+    def _on(self, smp: zenoh.Sample) -> None:
+        t = time.time()
+        m = _HEAD.search(smp.payload.to_bytes()[:400])
+        if m is None:
+            return
+        k = (m.group(1).decode(), int(m.group(2)))
+        with self._lock:
+            if k in self.arrived:
+                self.duplicates += 1
+            else:
+                self.arrived[k] = t
+
+    def close(self) -> None:
+        """Stop listening."""
+        self._sub.undeclare()
+
+
+def replay_blocks(cfg: BearingConfig, s: SimSettings) -> list:
+    """REPLAY_S of one bearing's blocks (SampleBlocks) under its load and speed."""
+    prof = s.load_profile(cfg)
+    sim = Simulator(cfg, max_load=prof.max_load())
+    out = []
+    for _ in range(round(REPLAY_S / (cfg.sample_period * s.block))):
+        f = prof.forces(sim.sample, s.block, cfg.sample_period)
+        out.append(sim.advance(f, s.shaft_speeds(sim.sample, s.block, cfg.sample_period)))
+    return out
+
+
+def feed_run(n: int, args: argparse.Namespace) -> dict:
+    """One feed run of ``n`` bearings (after a warm-up block each); the row's figures."""
+    port = zenoh_io_free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    dt = 1.0 / args.sample_rate
+    cfg = BearingConfig(sample_period=dt, integrator_step=REPLAY_STEP)
+    base = SimSettings(load=DEFAULT_LOAD, shaft_speed=defaults.DEMO_SPEED_RPM * RPM, block=args.block)
+    members = fleet_members(n, cfg, base)
+    replays = [replay_blocks(c, m) for c, m in members]
+    blocks = round(args.duration / (dt * args.block))
+    with ExitStack() as stack:
+        router = stack.enter_context(zenoh_io.open_session(zenoh_io.router_options(port)))
+        feeder = stack.enter_context(zenoh_io.open_session(zenoh_io.ZenohOptions(mode="peer", connect=(ep,))))
+        client = stack.enter_context(zenoh_io.open_session(zenoh_io.ZenohOptions(mode="peer", connect=(ep,))))
+        del router
+        proc = subprocess.Popen([sys.executable, "-m", "infer_node", "--connect", ep, "--select", "twin/state/**",
+                                 "--log-level", "warning"], cwd=ROOT)
+        stack.callback(lambda: (proc.terminate(), proc.wait(30)))
+        deadline = time.monotonic() + 120
+        while "infer" not in zenoh_io.query_info(client, defaults.FLEET_NODE_ID, timeout=0.5):
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise SystemExit("the inference node did not come up")
+        answers = Answers(client)
+        stack.callback(answers.close)
+        pubs = []
+        for c, m in members:
+            info = wire.info_payload("sim", m.bearing_id, c, None, {})
+            rt = stack.enter_context(NodeRuntime(feeder, "sim", m.bearing_id, lambda info=info: info,
+                                                 publishes=("state",)))
+            pubs.append(rt.publisher("state"))
+        sent: dict[tuple[str, int], float] = {}
+
+        def put(seq: int) -> None:
+            for (c, m), rep, pub in zip(members, replays, pubs, strict=True):
+                msg = wire.state_message(m.bearing_id, seq, c, rep[seq % len(rep)], sent=time.time())
+                msg.t0 = seq * args.block * dt
+                pub.put(wire.encode(msg))
+                sent[(m.bearing_id, seq)] = msg.sent
+
+        # warm-up: block 0 of every bearing, until all are answered (the node has learned every configuration)
+        put(0)
+        deadline = time.monotonic() + 30
+        while len(answers.arrived) < n and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sent.clear()
+        cpu0, t_start = cpu_seconds(proc.pid), time.monotonic()
+        for seq in range(1, blocks + 1):
+            wait = t_start + seq * args.block * dt - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            put(seq)
+        feed_s = time.monotonic() - t_start
+        end = time.monotonic() + 10.0
+        while len(answers.arrived) < len(sent) and time.monotonic() < end:
+            time.sleep(0.05)
+        cpu_s = cpu_seconds(proc.pid) - cpu0  # the node's work for the run (however long the machine made it take)
+        lat = np.array([answers.arrived[k] - t for k, t in sent.items() if k in answers.arrived])
+        return {"expected": len(sent), "answered": sum(k in answers.arrived for k in sent),
+                "duplicates": answers.duplicates, "lat": lat, "cpu": cpu_s / args.duration,
+                "behind_s": max(0.0, feed_s - args.duration)}
+
+
+def up_run(n: int, args: argparse.Namespace) -> dict:
+    """One ``twin up --bearings n`` run, counted from an outside client."""
+    port = zenoh_io_free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    rec = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_fleet_{n}.rrd"
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--bearings", str(n), "--port", str(port), "--record", str(rec),
+           "--sample-rate", f"{args.sample_rate:g}", "--block", str(args.block), "--duration", f"{args.duration:g}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", f'["{ep}"]')
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            client = zenoh.open(cfg)
+            break
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    with client:
+        answers = Answers(client)
+        infer_pid, cpu0, t0 = None, 0.0, 0.0
+        cpu_share = float("nan")
+        while proc.poll() is None:
+            if infer_pid is None and (pids := children(proc.pid, "infer_node")) and answers.arrived:
+                infer_pid, cpu0, t0 = pids[0], cpu_seconds(pids[0]), time.monotonic()
+            elif infer_pid is not None:
+                try:
+                    cpu_share = (cpu_seconds(infer_pid) - cpu0) / max(1e-9, time.monotonic() - t0)
+                except (FileNotFoundError, ProcessLookupError):
+                    pass
+            time.sleep(0.1)
+        out = proc.stdout.read() if proc.stdout else ""
+        answers.close()
+    blocks = round(args.duration * args.sample_rate / args.block)
+    got = answers.arrived
+    lag = re.findall(r"lag\s+([0-9.]+) ms", out)
+    return {"expected": n * blocks,
+            "answered": sum((f"{defaults.FLEET_PREFIX}{i}", s) in got for i in range(n) for s in range(blocks)),
+            "duplicates": answers.duplicates, "lat": None,
+            "cpu": cpu_share,
+            "behind_s": float(lag[-1]) / 1e3 if lag else float("nan"), "rc": proc.returncode}
+
+
+def zenoh_io_free_port() -> int:
+    """A free TCP port on loopback."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main() -> None:
+    """Run the table."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--bearings", type=int, nargs="+", default=[1, 5, 10, 20, 40])
+    p.add_argument("--duration", type=float, default=10.0, help="s of stream per run (default 10)")
+    p.add_argument("--sample-rate", type=float, default=1000.0)
+    p.add_argument("--block", type=int, default=defaults.BLOCK)
+    p.add_argument("--twin-up", action="store_true", help="run twin up --bearings N instead of the feeder")
+    args = p.parse_args()
+    period_ms = args.block / args.sample_rate * 1e3
+    mode = "twin up --bearings N" if args.twin_up else "feeder + one inference node"
+    print(f"# {mode}: {args.sample_rate:g} Hz per bearing, blocks of {args.block} ({period_ms:g} ms), "
+          f"{args.duration:g} s; CPU {os.cpu_count()} cores")
+    if args.twin_up:
+        print("|   N | blocks | answered once | dup | infer CPU | sim lag at end | keeps up | load avg |")
+        print("|----:|-------:|--------------:|----:|----------:|---------------:|:--------:|---------:|")
+    else:
+        print("|   N | graphs/s | blocks | answered once | dup | p50 ms | p99 ms | max ms | infer CPU per stream s "
+              "| bearings per core | keeps up | load avg |")
+        print("|----:|---------:|-------:|--------------:|----:|-------:|-------:|-------:|----------------------:"
+              "|------------------:|:--------:|---------:|")
+    for n in args.bearings:
+        load0 = os.getloadavg()[0]
+        r = up_run(n, args) if args.twin_up else feed_run(n, args)
+        load = f"{load0:.2f}/{os.getloadavg()[0]:.2f}"
+        all_once = r["answered"] == r["expected"] and r["duplicates"] == 0
+        if args.twin_up:
+            keeps = all_once and r.get("rc") == 0
+            print(f"| {n:3d} | {r['expected']:6d} | {r['answered']:13d} | {r['duplicates']:3d} | "
+                  f"{r['cpu'] * 100:8.0f} % | {r['behind_s'] * 1e3:11.0f} ms | {'yes' if keeps else 'no':^8s} | "
+                  f"{load:>8s} |", flush=True)
+        else:
+            lat = r["lat"] * 1e3 if len(r["lat"]) else np.zeros(1)
+            keeps = all_once and np.percentile(lat, 99) < 2 * period_ms
+            print(f"| {n:3d} | {n * args.sample_rate:8.0f} | {r['expected']:6d} | {r['answered']:13d} | "
+                  f"{r['duplicates']:3d} | {np.percentile(lat, 50):6.1f} | {np.percentile(lat, 99):6.1f} | "
+                  f"{lat.max():6.1f} | {r['cpu'] * 100:20.0f} % | {n / max(r['cpu'], 1e-9):17.0f} | "
+                  f"{'yes' if keeps else 'no':^8s} | {load:>8s} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
