@@ -93,3 +93,91 @@ services:
       timeout: 8s
       retries: 6
       start_period: 30s
+
+  # -- a fleet (docker compose --profile fleet up --build): two production lines of 10 bearings each (ids l1-0 ..
+  # l1-9 and l2-0 .. l2-9, the fleet spread of `twin up --bearings`), one inference replica per line on its own
+  # key-expression shard, one recorder (bearings/<id>/ of one file) and one monitor for both lines. On several
+  # hosts: run a zenohd per host connected to the others (--connect tcp/<other-host>:7447) and point each service
+  # at its host's router; see the README's "A fleet of bearings".
+  infer-l1:
+    <<: *node
+    profiles: ["fleet"]
+    command: ["twin-infer", "--connect", "tcp/zenoh:7447", "--select", "twin/state/l1-$$*", "--name", "infer-l1",
+              "--model", "default"]
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck: &fleet-infer-health
+      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "infer", "--bearing-id", "infer-l1"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 60s
+
+  infer-l2:
+    <<: *node
+    profiles: ["fleet"]
+    command: ["twin-infer", "--connect", "tcp/zenoh:7447", "--select", "twin/state/l2-$$*", "--name", "infer-l2",
+              "--model", "default"]
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck:
+      <<: *fleet-infer-health
+      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "infer", "--bearing-id", "infer-l2"]
+
+  viz-fleet:
+    <<: *node
+    profiles: ["fleet"]
+    command: ["twin-viz", "--connect", "tcp/zenoh:7447", "--select", "twin/*/l$$*", "--name", "viz-fleet",
+              "--record", "/recordings/fleet-{start}.rrd"]
+    volumes:
+      - ./recordings:/recordings
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "viz", "--bearing-id", "viz-fleet"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 30s
+
+  monitor-fleet:
+    <<: *node
+    profiles: ["fleet"]
+    command: ["twin-monitor", "--connect", "tcp/zenoh:7447", "--select", "twin/state/l$$*", "--name",
+              "monitor-fleet"]
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "monitor", "--bearing-id",
+             "monitor-fleet"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 30s
+
+  sim-l1:
+    <<: *node
+    profiles: ["fleet"]
+    command: ["twin-sim", "--connect", "tcp/zenoh:7447", "--bearings", "10", "--prefix", "l1-", "--load", "13000",
+              "--speed-rpm", "3000", "--speed", "1"]
+    depends_on: &fleet-listeners
+      # stream only once every shard, the monitor and the recorder listen
+      infer-l1:
+        condition: service_healthy
+      infer-l2:
+        condition: service_healthy
+      monitor-fleet:
+        condition: service_healthy
+      viz-fleet:
+        condition: service_healthy
+
+  sim-l2:
+    <<: *node
+    profiles: ["fleet"]
+    command: ["twin-sim", "--connect", "tcp/zenoh:7447", "--bearings", "10", "--prefix", "l2-", "--load", "13000",
+              "--speed-rpm", "3000", "--speed", "1", "--dented"]
+    depends_on: *fleet-listeners

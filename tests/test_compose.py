@@ -91,3 +91,49 @@ def test_dockerfile_installs_the_package_with_pinned_cpu_torch():
     for pkg in (p.rstrip("*") for p in packages):  # every package the project installs is in the image
         assert f"COPY {pkg} ./{pkg}" in text
     assert "pip install ." in text
+
+
+FLEET_SERVICES = ("infer-l1", "infer-l2", "viz-fleet", "monitor-fleet", "sim-l1", "sim-l2")
+
+
+def _unescaped(command: list[str]) -> list[str]:
+    """A command as the container gets it: Compose turns ``$$`` into ``$``."""
+    return [w.replace("$$", "$") for w in command]
+
+
+def test_fleet_profile_shards_cover_every_bearing_exactly_once():
+    """The fleet profile: every service parses and is in the profile; each simulated bearing id (from the sims'
+    --bearings and --prefix) is covered by exactly one inference shard, and by the recorder and the monitor; every
+    node has a healthcheck on the id it announces, and the sims wait for all of them."""
+    import zenoh
+
+    import sim_node.__main__ as sim_main
+
+    services = COMPOSE["services"]
+    assert all(services[s]["profiles"] == ["fleet"] for s in FLEET_SERVICES)
+    assert not any("profiles" in services[s] for s in ("zenoh", *NODE_SERVICES))  # `docker compose up`: as before
+    ids = []
+    for s in ("sim-l1", "sim-l2"):
+        cmd = _unescaped(services[s]["command"])
+        parse(cmd)
+        a = sim_main.build_parser().parse_args(cmd[1:])
+        ids += [f"{a.prefix}{i}" for i in range(a.bearings)]
+        assert set(services[s]["depends_on"]) == {"infer-l1", "infer-l2", "viz-fleet", "monitor-fleet"}
+    assert len(ids) == len(set(ids)) == 20
+
+    def selector(svc: str) -> str:
+        cmd = _unescaped(services[svc]["command"])
+        parse(cmd)
+        return cmd[cmd.index("--select") + 1]
+
+    def covers(sel: str, bid: str) -> bool:
+        return zenoh.KeyExpr(sel).intersects(zenoh.KeyExpr(f"twin/state/{bid}"))
+
+    for bid in ids:
+        assert sum(covers(selector(s), bid) for s in ("infer-l1", "infer-l2")) == 1, bid
+        assert covers(selector("monitor-fleet"), bid) and covers(selector("viz-fleet"), bid)
+    assert not covers(selector("infer-l1"), "b0") and not covers(selector("monitor-fleet"), "b0")  # apart from b0
+    for s in ("infer-l1", "infer-l2", "viz-fleet", "monitor-fleet"):
+        cmd, test = _unescaped(services[s]["command"]), services[s]["healthcheck"]["test"]
+        parse(test[1:])
+        assert test[test.index("--bearing-id") + 1] == cmd[cmd.index("--name") + 1]
