@@ -31,6 +31,10 @@ Every data message also has ``schema``, ``bearing_id``, ``seq`` (block counter, 
 (wall-clock publish time, s since the UNIX epoch, for latency measurements). Truth and predictions
 repeat the ``seq``, ``t0`` and ``n`` of the state block they belong to, so clients pair by ``seq``.
 
+A fleet node (:mod:`twin.service.fleet`: one node over a selector such as ``twin/state/**``) uses the same
+messages; it adds the reject reasons ``unknown_config`` and ``too_many_bearings`` (:data:`REASONS`) and answers
+``twin/info/<name>`` for itself (stats with the totals and ``bearings``) besides ``twin/info/<id>`` per bearing.
+
 Health and alerts are documents, not sample blocks: they are defined here as JSON Schemas (the subset
 :func:`check_document` enforces: types, enums, bounds, lengths, required and no extra fields) and
 validated as strictly as the blocks (:func:`encode_document`, :func:`decode_document`).
