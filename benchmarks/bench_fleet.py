@@ -166,7 +166,7 @@ def feed_run(n: int, args: argparse.Namespace) -> dict:
             put(seq)
         feed_s = time.monotonic() - t_start
         end = time.monotonic() + 10.0
-        while len(answers.arrived) < len(sent) and time.monotonic() < end:
+        while sum(k in answers.arrived for k in sent) < len(sent) and time.monotonic() < end:
             time.sleep(0.05)
         cpu_s = cpu_seconds(proc.pid) - cpu0  # the node's work for the run (however long the machine made it take)
         lat = np.array([answers.arrived[k] - t for k, t in sent.items() if k in answers.arrived])
@@ -263,9 +263,11 @@ def main() -> None:
         else:
             lat = r["lat"] * 1e3 if len(r["lat"]) else np.zeros(1)
             keeps = all_once and np.percentile(lat, 99) < 2 * period_ms
+            per_core = f"{n / max(r['cpu'], 1e-9):.0f}" if all_once else "-"  # a run left unfinished costs less
             print(f"| {n:3d} | {n * args.sample_rate:8.0f} | {r['expected']:6d} | {r['answered']:13d} | "
                   f"{r['duplicates']:3d} | {np.percentile(lat, 50):6.1f} | {np.percentile(lat, 99):6.1f} | "
-                  f"{lat.max():6.1f} | {r['cpu'] * 100:20.0f} % | {n / max(r['cpu'], 1e-9):17.0f} | "
+                  f"{lat.max():6.1f} | {r['cpu'] * 100:20.0f} % | "
+                  f"{per_core:>17s} | "
                   f"{'yes' if keeps else 'no':^8s} | {load:>8s} |",
                   flush=True)
 
