@@ -37,6 +37,8 @@ MAX_BEARINGS = 1024
 #: simulator answers, then served; older or more are refused as ``unknown_config``
 HOLD_BLOCKS = 32
 HOLD_S = 2.0
+#: the most payload bytes held over all bearings (ids cost nothing to invent): beyond it a block is refused at once
+HOLD_BYTES = 64 * 1024 * 1024
 #: latencies kept per bearing and per node for the percentiles (s)
 LATENCY_WINDOW = 1000
 
@@ -121,10 +123,20 @@ class BearingStream:
             log.warning("%s: state stream restarted (seq back to 0)", self.bearing_id)
         return state
 
-    def hold(self, payload: bytes, now: float) -> None:
-        """Keep a block until the configuration is known; refuse (``unknown_config``) what is too old or too many."""
+    def hold(self, payload: bytes, now: float, room: int = HOLD_BYTES) -> None:
+        """Keep a block until the configuration is known; refuse (``unknown_config``) what is too old or too many,
+        and the block itself when it needs more than ``room`` bytes (what the node may still hold)."""
+        if len(payload) > room:
+            self.reject("unknown_config", f"no configuration from the simulator (twin/info/{self.bearing_id}) yet "
+                                          "and no room to hold the block; refused")
+            return
         self.held.append((now, payload))
         self.expire(now)
+
+    @property
+    def held_bytes(self) -> int:
+        """Payload bytes held."""
+        return sum(len(p) for _, p in self.held)
 
     def expire(self, now: float) -> None:
         """Refuse (``unknown_config``) the held blocks beyond :data:`HOLD_BLOCKS` or older than :data:`HOLD_S`."""
@@ -288,15 +300,17 @@ class InferNode:
                                        sample_period=self.sample_period, **self._stream_args)
                 with self._lock:
                     self.streams[bid] = stream
-            if stream.cfg is None:
-                stream.cfg = self.directory.get(bid)
-            if stream.cfg is None:
+            cfg = self.directory.get(bid)  # a restarted simulator may state another configuration
+            if cfg is None and stream.cfg is None:
                 with self._lock:
-                    stream.hold(payload, now)
+                    room = HOLD_BYTES - sum(s.held_bytes for s in self.streams.values())
+                    stream.hold(payload, now, room)
                 self.directory.request(bid)
                 return None
-            if stream.sample_period is None:
-                stream.sample_period = stream.cfg.sample_period  # the simulator's stated rate
+            if cfg is not None and cfg != stream.cfg:
+                stream.cfg = cfg
+                if self.sample_period is None:
+                    stream.sample_period = cfg.sample_period  # the simulator's stated rate
         with self._lock:
             state = stream.admit(payload)
         return None if state is None else (stream, state)
@@ -399,8 +413,7 @@ class InferNode:
                     if s.held:
                         self.directory.request(s.bearing_id)  # again (rate-limited): a query may find no queryable yet
                     continue
-                s.cfg = cfg
-                out += [(wire.key("state", s.bearing_id), p) for _, p in s.held]
+                out += [(wire.key("state", s.bearing_id), p) for _, p in s.held]  # _admit takes the cfg
                 s.held.clear()
         return out
 

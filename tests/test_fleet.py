@@ -108,6 +108,31 @@ def test_unknown_configuration_refused_after_the_hold():
     assert node.rejects.counts["too_many_bearings"] == 1
 
 
+def test_held_bytes_are_bounded_and_a_new_configuration_is_taken(monkeypatch):
+    """Invented ids cannot fill the memory (a total byte bound on held blocks); a simulator that restarts with
+    another configuration is served with it (and a block of the old one no longer fits)."""
+    import infer_node.node as infer_mod
+
+    node = InferNode(None, None, ExactEstimator(), select="twin/state/**")  # type: ignore[arg-type]
+    pay = state_payloads("b5", CFG, 1)[0]
+    monkeypatch.setattr(infer_mod, "HOLD_BYTES", 2 * len(pay))
+    for bid in ("x1", "x2", "x3"):
+        node.handle_batch([(f"twin/state/{bid}", pay.replace(b'"b5"', f'"{bid}"'.encode()))])
+    assert dict(node.rejects.counts) == {"unknown_config": 1} and node.streams["x3"].counts == {"unknown_config": 1}
+    z13 = CFG.replace(n_rollers=13)
+    node.directory.learn("b5", CFG)
+    first = state_payloads("b5", CFG, 3)
+    assert len(node.handle_batch([("twin/state/b5", first[0])])) == len(node.handle_batch([("twin/state/b5",
+                                                                                           first[1])])) == 1
+    node.directory.learn("b5", z13)  # the simulator restarted as another bearing
+    restart = state_payloads("b5", z13, 1)[0]
+    old = first[2]
+    assert node.handle_batch([("twin/state/b5", old)]) == [] and node.rejects.counts["wrong_rollers"] == 1
+    time.sleep(0.01)
+    node.streams["b5"].seq.restart_silence = 0.0
+    assert [b for b, _, _ in node.handle_batch([("twin/state/b5", restart)])] == ["b5"]
+
+
 def _collect(arrived: list, got: dict) -> None:
     """Decode what the callback subscriber received: (kind, bearing) -> [(seq, latency s from sent to arrival)]."""
     for key, payload, t in arrived:

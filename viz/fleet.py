@@ -38,6 +38,8 @@ SUBTREE = "bearings"
 #: blocks of a bearing whose configuration is not known yet are held, at most HOLD_BLOCKS for HOLD_S s
 HOLD_BLOCKS = 256
 HOLD_S = 2.0
+#: the most payload bytes held over all bearings; beyond it a sample is refused at once
+HOLD_BYTES = 128 * 1024 * 1024
 
 
 def bearing_root(bearing_id: str) -> str:
@@ -209,6 +211,9 @@ class FleetRecorderNode:
         with self._lock:
             if bid not in self.held and len(self.held) >= self.max_bearings:
                 self.rejects.add("too_many_bearings", f"{bid}: recording {self.max_bearings} bearings already")
+                return False
+            if sum(len(p) for q in self.held.values() for _, _, p in q) + len(payload) > HOLD_BYTES:
+                self.rejects.add("unknown_config", f"{bid}: no configuration yet and no room to hold the sample")
                 return False
             h = self.held.setdefault(bid, deque())
             h.append((now, key_expr, payload))

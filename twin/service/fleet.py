@@ -146,7 +146,7 @@ class ConfigDirectory:
                     self._alive.add(bid)
                 else:
                     self._alive.discard(bid)
-            if sample.kind == zenoh.SampleKind.PUT and self.get(bid) is None:
+            if sample.kind == zenoh.SampleKind.PUT:  # a new or restarted simulator: (again) its configuration
                 self.request(bid)
         except Exception as exc:  # noqa: BLE001  # a bad token must not kill Zenoh's callback thread
             log.warning("ignoring liveliness token %s: %s", sample.key_expr, exc)
@@ -155,7 +155,7 @@ class ConfigDirectory:
         """A query has ended: a live simulator that has not answered yet (its info queryable is declared after its
         token, so the first query may find none) is asked again ``retry`` s later."""
         with self._lock:
-            again = bearing_id in self._alive and bearing_id not in self._configs
+            again = bearing_id in self._alive and bearing_id not in self._configs and not self._closed
         if again:
             timer = threading.Timer(self.retry, self.request, args=(bearing_id,))
             timer.daemon = True
