@@ -1,7 +1,7 @@
 """How many bearings at 1 kHz each does one inference node (one core) keep up with?
 
     .venv/bin/python benchmarks/bench_fleet.py [--bearings 1 5 10 20 40] [--duration S] [--sample-rate HZ]
-                                               [--block N] [--twin-up]
+                                               [--block N] [--twin-up | --sim-cost]
 
 Default (feed): a Zenoh router in this process, the inference node as its own process
 (``python -m infer_node --select twin/state/**``: the fused pass on one thread), and a feeder in this
@@ -10,6 +10,9 @@ speed spread of ``twin up --bearings N``), answering ``twin/info/<id>`` as their
 blocks are simulated once before the run (1 s per bearing, replayed with seq and t0 running on), so the
 feeder costs little of the machine: what is measured is the inference node. An outside client (a
 subscriber in this process) counts every roller_loads answer per bearing and seq.
+
+``--sim-cost``: the fleet simulator's CPU per bearing and second of stream at RK4 steps of 1 us, the default
+2 us and 5 us, and the largest roller-load difference from 1 us.
 
 ``--twin-up``: runs ``twin up --bearings N --sample-rate HZ --duration S`` instead (the fleet simulator,
 inference, recorder and monitor as processes) and counts from an outside client the same way.
@@ -220,6 +223,32 @@ def up_run(n: int, args: argparse.Namespace) -> dict:
             "behind_s": float(lag[-1]) / 1e3 if lag else float("nan"), "rc": proc.returncode}
 
 
+def sim_cost(args: argparse.Namespace) -> None:
+    """The fleet simulator's CPU per bearing and second of stream at the default and a coarser RK4 step, with the
+    largest roller-load difference from a 1 us step (the paper profile at 3000 rpm, 2 s)."""
+    dt = 1.0 / args.sample_rate
+    base = SimSettings(load=DEFAULT_LOAD, shaft_speed=defaults.DEMO_SPEED_RPM * RPM, block=args.block)
+    ref = None
+    print(f"# simulator: one bearing at {args.sample_rate:g} Hz, paper profile, {defaults.DEMO_SPEED_RPM:g} rpm, 2 s")
+    print("| RK4 step | CPU s per stream s | bearings per core | max |dQ| vs 1 us, N | load avg |")
+    print("|---------:|-------------------:|------------------:|-----------------:|---------:|")
+    for step in (1e-6, defaults.INTEGRATOR_STEP, REPLAY_STEP):
+        cfg = BearingConfig(sample_period=dt, integrator_step=step)
+        prof = base.load_profile(cfg)
+        sim = Simulator(cfg, max_load=prof.max_load())
+        sim.advance(np.zeros((1, 2)))  # compile / load the kernel
+        load0 = os.getloadavg()[0]
+        t, q = time.process_time(), []
+        for _ in range(round(2.0 / (dt * args.block))):
+            f = prof.forces(sim.sample, args.block, dt)
+            q.append(sim.advance(f, base.shaft_speeds(sim.sample, args.block, dt)).roller_loads)
+        cost = (time.process_time() - t) / 2.0
+        q = np.concatenate(q)
+        ref = q if ref is None else ref
+        print(f"| {step * 1e6:6.0f} us | {cost:18.3f} | {1 / cost:17.1f} | {np.abs(q - ref).max():16.2e} | "
+              f"{load0:.2f}/{os.getloadavg()[0]:.2f} |", flush=True)
+
+
 def zenoh_io_free_port() -> int:
     """A free TCP port on loopback."""
     import socket
@@ -237,7 +266,11 @@ def main() -> None:
     p.add_argument("--sample-rate", type=float, default=1000.0)
     p.add_argument("--block", type=int, default=defaults.BLOCK)
     p.add_argument("--twin-up", action="store_true", help="run twin up --bearings N instead of the feeder")
+    p.add_argument("--sim-cost", action="store_true", help="only the simulator's CPU per bearing (RK4 steps)")
     args = p.parse_args()
+    if args.sim_cost:
+        sim_cost(args)
+        return
     period_ms = args.block / args.sample_rate * 1e3
     mode = "twin up --bearings N" if args.twin_up else "feeder + one inference node"
     print(f"# {mode}: {args.sample_rate:g} Hz per bearing, blocks of {args.block} ({period_ms:g} ms), "
