@@ -296,8 +296,8 @@ class InferNode:
                         self.rejects.add("too_many_bearings", f"{bid}: this node serves {self.max_bearings} "
                                                               "bearings already")
                     return None
-                stream = BearingStream(bid, self.directory.get(bid), self.rejects,
-                                       sample_period=self.sample_period, **self._stream_args)
+                stream = BearingStream(bid, None, self.rejects, sample_period=self.sample_period,
+                                       **self._stream_args)  # the configuration is taken below
                 with self._lock:
                     self.streams[bid] = stream
             cfg = self.directory.get(bid)  # a restarted simulator may state another configuration

@@ -89,6 +89,7 @@ def test_one_node_batches_bearings_holds_unknown_configs_and_refuses_misfits():
                              ("twin/state/b1", p["b1"][0]), ("twin/x", p["b0"][1])])
     assert bad == [] and dict(node.rejects.counts) == {"wrong_rollers": 1, "duplicate_seq": 1, "bad_field": 1}
     assert node.streams["b0"].counts == {"wrong_rollers": 1} and node.streams["b1"].counts == {"duplicate_seq": 1}
+    assert node.streams["b1"].sample_period == CFG.sample_period  # the simulator's rate: another dt is bad_time
     # later blocks are not lost
     assert [b for b, _, _ in node.handle_batch([("twin/state/b0", p["b0"][1]), ("twin/state/b1", p["b1"][1])])] \
         == ["b0", "b1"]
