@@ -15,7 +15,8 @@ subscriber in this process) counts every roller_loads answer per bearing and seq
 2 us and 5 us, and the largest roller-load difference from 1 us.
 
 ``--twin-up``: runs ``twin up --bearings N --sample-rate HZ --duration S`` instead (the fleet simulator,
-inference, recorder and monitor as processes) and counts from an outside client the same way.
+inference, recorder and monitor as processes) and counts from an outside client the same way; "real time"
+when the simulator's lag behind the wall clock at the end is under two block periods.
 
 Per N it prints: blocks expected, answered (exactly once each), duplicates, latency from a block's
 publication to its answer's arrival (p50 / p99 / max), the inference process's CPU seconds per second
@@ -276,8 +277,10 @@ def main() -> None:
     print(f"# {mode}: {args.sample_rate:g} Hz per bearing, blocks of {args.block} ({period_ms:g} ms), "
           f"{args.duration:g} s; CPU {os.cpu_count()} cores")
     if args.twin_up:
-        print("|   N | blocks | answered once | dup | infer CPU | sim lag at end | keeps up | load avg |")
-        print("|----:|-------:|--------------:|----:|----------:|---------------:|:--------:|---------:|")
+        print("|   N | blocks | answered once | dup | infer CPU | sim lag at end | every block answered | real time "
+              "| load avg |")
+        print("|----:|-------:|--------------:|----:|----------:|---------------:|:--------------------:|:---------:"
+              "|---------:|")
     else:
         print("|   N | graphs/s | blocks | answered once | dup | p50 ms | p99 ms | max ms | infer CPU per stream s "
               "| bearings per core | keeps up | load avg |")
@@ -290,9 +293,10 @@ def main() -> None:
         all_once = r["answered"] == r["expected"] and r["duplicates"] == 0
         if args.twin_up:
             keeps = all_once and r.get("rc") == 0
+            real_time = r["behind_s"] < 2 * period_ms / 1e3
             print(f"| {n:3d} | {r['expected']:6d} | {r['answered']:13d} | {r['duplicates']:3d} | "
-                  f"{r['cpu'] * 100:8.0f} % | {r['behind_s'] * 1e3:11.0f} ms | {'yes' if keeps else 'no':^8s} | "
-                  f"{load:>8s} |", flush=True)
+                  f"{r['cpu'] * 100:8.0f} % | {r['behind_s'] * 1e3:11.0f} ms | {'yes' if keeps else 'no':^20s} | "
+                  f"{'yes' if real_time else 'no':^9s} | {load:>8s} |", flush=True)
         else:
             lat = r["lat"] * 1e3 if len(r["lat"]) else np.zeros(1)
             keeps = all_once and np.percentile(lat, 99) < 2 * period_ms
