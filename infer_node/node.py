@@ -10,6 +10,7 @@ go through one model call, and each bearing is answered on its own keys. What th
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import threading
 import time
@@ -63,6 +64,7 @@ def load_estimator(spec: str) -> Estimator:
     return BearingEstimator.load(spec)
 
 
+@functools.lru_cache(maxsize=MAX_BEARINGS)
 def model_key(cfg: BearingConfig) -> BearingConfig:
     """The configuration as an estimator sees it (the sample period and the integrator step do not change a
     prediction from ring states): bearings with equal keys share one model call."""
