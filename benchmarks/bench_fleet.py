@@ -1,7 +1,7 @@
 """How many bearings at 1 kHz each does one inference node (one core) keep up with?
 
     .venv/bin/python benchmarks/bench_fleet.py [--bearings 1 5 10 20 40] [--duration S] [--sample-rate HZ]
-                                               [--block N] [--twin-up | --sim-cost]
+                                               [--block N] [--twin-up | --sim-cost | --profile N]
 
 Default (feed): a Zenoh router in this process, the inference node as its own process
 (``python -m infer_node --select twin/state/**``: the fused pass on one thread), and a feeder in this
@@ -10,6 +10,9 @@ speed spread of ``twin up --bearings N``), answering ``twin/info/<id>`` as their
 blocks are simulated once before the run (1 s per bearing, replayed with seq and t0 running on), so the
 feeder costs little of the machine: what is measured is the inference node. An outside client (a
 subscriber in this process) counts every roller_loads answer per bearing and seq.
+
+``--profile N``: the inference node's own work for N bearings without Zenoh (CPU per stream second, and
+the shares of the fused pass, decoding and encoding).
 
 ``--sim-cost``: the fleet simulator's CPU per bearing and second of stream at RK4 steps of 1 us, the default
 2 us and 5 us, and the largest roller-load difference from 1 us.
@@ -250,6 +253,54 @@ def sim_cost(args: argparse.Namespace) -> None:
               f"{load0:.2f}/{os.getloadavg()[0]:.2f} |", flush=True)
 
 
+def profile(n: int, args: argparse.Namespace, batches: int = 40) -> None:
+    """The inference node's own work for ``n`` bearings without Zenoh (``InferNode.handle_batch`` on ``batches``
+    rounds of one block per bearing, the shipped model): CPU seconds per stream second and the shares of the
+    model's fused pass, state decoding and answer encoding (cProfile)."""
+    import cProfile
+    import pstats
+
+    from infer_node.node import InferNode, load_estimator
+
+    dt = 1.0 / args.sample_rate
+    cfg = BearingConfig(sample_period=dt, integrator_step=REPLAY_STEP)
+    members = fleet_members(n, cfg, SimSettings(load=DEFAULT_LOAD, shaft_speed=defaults.DEMO_SPEED_RPM * RPM,
+                                                block=args.block))
+    reps = [replay_blocks(c, m) for c, m in members]
+    node = InferNode(None, None, load_estimator(defaults.MODEL), select="twin/state/**")  # type: ignore[arg-type]
+    for c, m in members:
+        node.directory.learn(m.bearing_id, c)
+    node.warm_up()
+    rounds = []
+    for seq in range(batches):
+        items = []
+        for (c, m), rep in zip(members, reps, strict=True):
+            msg = wire.state_message(m.bearing_id, seq, c, rep[seq % len(rep)], sent=time.time())
+            msg.t0 = seq * args.block * dt
+            items.append((wire.key("state", m.bearing_id), wire.encode(msg)))
+        rounds.append(items)
+    load0, cpu0 = os.getloadavg()[0], time.process_time()
+    prof = cProfile.Profile()
+    prof.enable()
+    for items in rounds:
+        assert len(node.handle_batch(items)) == n
+    prof.disable()
+    stream_s = batches * args.block * dt
+    cpu = (time.process_time() - cpu0) / stream_s
+    st = pstats.Stats(prof).stats  # (file, line, name) -> (calls, prim, tottime, cumtime, callers)
+    total = sum(v[2] for v in st.values())
+
+    def cum(name: str, file: str) -> float:
+        return sum(v[3] for k, v in st.items() if k[2] == name and k[0].endswith(file)) / total * 100
+
+    print(f"# inference node without Zenoh: {n} bearings x {batches} blocks of {args.block} at {args.sample_rate:g} "
+          f"Hz, one model call per round; load avg {load0:.2f}/{os.getloadavg()[0]:.2f}")
+    print(f"CPU s per stream s: {cpu:.3f} ({n / cpu:.1f} bearings per core); model calls {node.calls}")
+    print(f"fused pass {cum('_forward', 'fast.py'):.0f} %, whole model call with splitting and encoding "
+          f"{cum('_predict', 'node.py'):.0f} %, state decode and checks {cum('admit', 'node.py'):.0f} %, "
+          f"answer encoding {cum('encode', 'wire.py'):.0f} %")
+
+
 def zenoh_io_free_port() -> int:
     """A free TCP port on loopback."""
     import socket
@@ -268,9 +319,14 @@ def main() -> None:
     p.add_argument("--block", type=int, default=defaults.BLOCK)
     p.add_argument("--twin-up", action="store_true", help="run twin up --bearings N instead of the feeder")
     p.add_argument("--sim-cost", action="store_true", help="only the simulator's CPU per bearing (RK4 steps)")
+    p.add_argument("--profile", type=int, default=None, metavar="N",
+                   help="only the inference node's own work for N bearings, without Zenoh (cProfile)")
     args = p.parse_args()
     if args.sim_cost:
         sim_cost(args)
+        return
+    if args.profile:
+        profile(args.profile, args)
         return
     period_ms = args.block / args.sample_rate * 1e3
     mode = "twin up --bearings N" if args.twin_up else "feeder + one inference node"
