@@ -253,6 +253,10 @@ def test_fleet_recorder_one_subtree_or_one_file_per_bearing(tmp_path, per_bearin
         assert _rows(f, f"{root}rollers/r07/truth") == _rows(f, f"{root}rollers/r07/pred") == blocks * BLOCK
         assert _rows(f, f"{root}state/f_ext") == blocks * BLOCK
     assert not per_bearing or not path.exists()
+    from rerun.chunk import RrdReader
+
+    if not per_bearing:  # the layout is sent again as each bearing appears: the last one has a tab per bearing
+        assert len(RrdReader(path).blueprints()) == 2
     tab = moved_blueprint(CFG, "b3")
     assert tab.name == "b3" and tab.contents[0].contents[0].origin.startswith("bearings/b3/rollers/")
 
