@@ -265,11 +265,13 @@ class Recorder:
     def __init__(self, cfg: BearingConfig, bearing_id: str, path: Path | None, viewer: str | None = None,
                  spawn: bool = False, q_range: float | None = None, segment_s: float | None = None,
                  first_segment: int = 0, recording_id: str | None = None,
-                 series_rate: float | None = None, draw_rate: float | None = None, flush_s: float = FLUSH_S):
+                 series_rate: float | None = None, draw_rate: float | None = None, flush_s: float = FLUSH_S,
+                 stream: Any = None):
         """``series_rate`` (Hz): the decimated series keep at most this many samples per stream second (None or
         0: every sample); ``draw_rate`` (Hz): at most this many drawings per stream second (None or 0: one per
-        block); ``flush_s``: stream seconds a series collects before it is sent (0: every block at once)."""
-        if path is None and viewer is None and not spawn:
+        block); ``flush_s``: stream seconds a series collects before it is sent (0: every block at once); ``stream``:
+        a part of a shared recording (viz.fleet: one entity subtree per bearing), never segmented."""
+        if path is None and viewer is None and not spawn and stream is None:
             raise ValueError("nowhere to record: give a path, a viewer URL or spawn")
         if segment_s is not None and not segment_s > 0:
             raise ValueError(f"segment length must be > 0 s, got {segment_s}")
@@ -285,6 +287,10 @@ class Recorder:
         self.column_batches = 0  # send_columns calls
         #: the drawing's colour scale, 0..q_range N (fixed for the whole recording)
         self.q_range = load_range(cfg) if q_range is None else float(q_range)
+        #: a shared recording this one logs into (viz.fleet), else None: this recorder's own segments
+        self._shared = stream
+        if stream is not None:
+            segment_s = None
         self.path, self.viewer, self.segment_s = path, viewer, segment_s
         self.recording_id = recording_id or f"bearing-twin-{bearing_id}"
         self.segment = first_segment
@@ -322,7 +328,11 @@ class Recorder:
         self._static()
 
     def _open(self, spawn: bool = False) -> None:
-        """A new RecordingStream writing segment :attr:`segment` (and streaming to the viewer, if any)."""
+        """A new RecordingStream writing segment :attr:`segment` (and streaming to the viewer, if any); the shared
+        recording's part, if this recorder has one."""
+        if self._shared is not None:
+            self.rec = self._shared
+            return
         self.rec = rr.RecordingStream("bearing-twin", recording_id=self.recording_id)
         self.rec.set_log_time_enabled(False)  # one timeline, sim_time: the drawing's log calls add no log_time
         sinks: list[Any] = []

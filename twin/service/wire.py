@@ -56,6 +56,10 @@ s), ``n`` and optionally ``sent`` (wall-clock publish time, s since the UNIX epo
 measurements). Truth and predictions repeat the ``stream``, ``seq``, ``t0`` and ``n`` of the state
 block they belong to, so clients pair by ``(stream, seq)``.
 
+A fleet node (:mod:`twin.service.fleet`: one node over a selector such as ``twin/state/**``) uses the same
+messages; it adds the reject reasons ``unknown_config`` and ``too_many_bearings`` (:data:`REASONS`) and answers
+``twin/info/<name>`` for itself (stats with the totals and ``bearings``) besides ``twin/info/<id>`` per bearing.
+
 Health and alerts are documents, not sample blocks: they are defined here as JSON Schemas (the subset
 :func:`check_document` enforces: types, enums, bounds, lengths, required and no extra fields) and
 validated as strictly as the blocks (:func:`encode_document`, :func:`decode_document`).
@@ -188,10 +192,13 @@ NONNEGATIVE: dict[str, tuple[str, ...]] = {"state": ("shaft_speed",)}
 #: MAX_T0, dt not the receiver's sample period, or t0 not following the stream's previous block; too_many_samples:
 #: n above the receiving node's block limit; seq_jump: seq more than the tracker's window ahead;
 #: internal_error: an unexpected exception in a node's handler, survived; unauthenticated: a receiver holding the
-#: run's key got a message without its valid HMAC attachment, see twin.service.auth)
+#: run's key got a message without its valid HMAC attachment, see twin.service.auth;
+#: a fleet node, twin.service.fleet: unknown_config: a block of a bearing whose simulator has not stated its
+#: configuration on twin/info/<id> in time; too_many_bearings: a new bearing id beyond the node's limit)
 REASONS = ("oversized", "malformed_json", "non_finite", "unknown_schema", "bad_field", "bad_shape",
            "wrong_rollers", "bad_angles", "wrong_bearing", "duplicate_seq", "out_of_order_seq", "model_error",
-           "bad_time", "too_many_samples", "seq_jump", "internal_error", "unauthenticated")
+           "bad_time", "too_many_samples", "seq_jump", "internal_error", "unauthenticated",
+           "unknown_config", "too_many_bearings")
 
 
 class WireError(TwinError):
