@@ -316,12 +316,15 @@ class InferNode:
         out = self.handle_batch([(key_expr or wire.key("state", self.bearing_id), payload, attachment)])
         return (out[0][1], out[0][2]) if out else None
 
-    def handle_batch(self, items: Iterable[tuple[str, bytes, bytes | None]]) -> list[tuple[str, bytes, bytes]]:
+    def handle_batch(self, items: Iterable[tuple[str, bytes] | tuple[str, bytes, bytes | None]]
+                     ) -> list[tuple[str, bytes, bytes]]:
         """(bearing id, roller_loads, ring_forces) payloads answering the admitted ones of ``items`` ((key,
-        payload, attachment) triples), in their order; one model call per :func:`model_key` group."""
+        payload[, attachment]) tuples), in their order; one model call per :func:`model_key` group."""
         admitted: list[tuple[BearingStream, wire.Message, StateEstimate]] = []
         now = time.monotonic()
-        for key_expr, payload, attachment in items:
+        for item in items:
+            key_expr, payload = item[0], item[1]
+            attachment = item[2] if len(item) > 2 else None
             try:
                 got = self._admit(key_expr, payload, attachment, now)
             except Exception as exc:  # noqa: BLE001  # no message may stop the node
@@ -421,7 +424,7 @@ class InferNode:
                 self.rejects.internal(exc, "the state handler")
             return {}
         now = time.time()
-        n_total = sum(s.n for _, s in group)
+        n_total = sum(s.n for _, s, _ in group)
         with self._lock:
             self.calls += 1
             self.blocks += len(group)

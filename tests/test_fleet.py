@@ -70,7 +70,7 @@ def test_one_node_batches_bearings_holds_unknown_configs_and_refuses_misfits():
     for bid, cfg in (("b0", CFG), ("b1", CFG), ("b2", z13)):
         node.directory.learn(bid, cfg)
     released = node._released()
-    assert [k for k, _ in released] == ["twin/state/b0"]
+    assert [k for k, *_ in released] == ["twin/state/b0"]
     est.calls.clear()
     out = node.handle_batch(released + [("twin/state/b1", p["b1"][0]), ("twin/state/b2", p["b2"][0])])
     assert [b for b, _, _ in out] == ["b0", "b1", "b2"]
