@@ -154,9 +154,9 @@ def mesh(port_a: int, port_b: int):
 
 
 def test_fleet_across_a_two_router_mesh_every_block_answered_exactly_once():
-    """Two fleets (prefixes a, c) and two inference shards (twin/state/a$*, twin/state/c$*), each shard on the
-    other fleet's router: every state block of every bearing is answered exactly once, by its shard, in order,
-    with the configuration learned over the mesh, and within a bounded latency."""
+    """Two fleets (prefixes a, c; c integrated on two threads) and two inference shards (twin/state/a$*,
+    twin/state/c$*), each shard on the other fleet's router: every state block of every bearing is answered exactly
+    once, by its shard, in order, with the configuration learned over the mesh, and within a bounded latency."""
     pa, pb = free_port(), free_port()
     ea, eb = f"tcp/127.0.0.1:{pa}", f"tcp/127.0.0.1:{pb}"
     blocks, per_fleet = 15, 3
@@ -170,8 +170,8 @@ def test_fleet_across_a_two_router_mesh_every_block_answered_exactly_once():
             (str(smp.key_expr), smp.payload.to_bytes(), time.time())))
         inf_a = InferNode(s_inf_a, None, ExactEstimator(), bearing_id="shard-a", select="twin/state/a$*")
         inf_c = InferNode(s_inf_c, None, ExactEstimator(), bearing_id="shard-c", select="twin/state/c$*")
-        sims = [FleetSim([SimNode(s, c, m) for c, m in fleet_members(per_fleet, CFG, base, prefix=prefix)])
-                for s, prefix in ((s_sim_a, "a"), (s_sim_c, "c"))]
+        sims = [FleetSim([SimNode(s, c, m) for c, m in fleet_members(per_fleet, CFG, base, prefix=prefix)],
+                         threads=threads) for s, prefix, threads in ((s_sim_a, "a", 1), (s_sim_c, "c", 2))]
         with node_thread(inf_a.run), node_thread(inf_c.run):
             assert wait_for(lambda: {"shard-a", "shard-c"} <= {
                 b for b in ("shard-a", "shard-c") if "infer" in zenoh_io.query_info(s_cli, b, timeout=0.3)})
