@@ -38,7 +38,9 @@ from twin.service import defaults
 from twin.service.node_cli import LOG_LEVELS, PARENT_PID_ENV, add_simulator_args, bearing_id
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
-DRAIN_TIMEOUT = 15.0  # s for the recorder to pair the last blocks after the simulator stopped
+#: s for the recorder to pair the last blocks after the simulator stopped (a node restarted late in the run needs 10 s
+#: and more to start and catch up from the caches)
+DRAIN_TIMEOUT = 30.0
 STOP_TIMEOUT = 20.0  # s a node gets to flush and exit after SIGTERM before it is killed
 #: s between the router's polls of the nodes' twin/info while waiting or draining
 READY_POLL = 0.2
@@ -294,11 +296,9 @@ class Twin:
         while time.monotonic() < deadline:
             self.supervise()
             info = self.info()
-            if "viz" not in info:
-                if "viz" in self._pending or self.procs["viz"].poll() is not None:
-                    time.sleep(DRAIN_POLL)
-                    continue
-                break
+            if "viz" not in info:  # restarting, or still starting: it recovers the rest from the caches
+                time.sleep(DRAIN_POLL)
+                continue
             v = info["viz"]["stats"]
             now = (v["blocks"].get("state", 0), v["paired"])
             if "monitor" in info:

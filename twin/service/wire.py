@@ -19,6 +19,9 @@ twin/health/<id>    twin.health.v3                   condition of the last windo
                                                      the analysed spectrum (:data:`HEALTH_SCHEMA`)
 twin/alerts/<id>    twin.alerts.v3                   one event when s0 falls below its limit or a finding
                                                      appears, and when either clears (:data:`ALERT_SCHEMA`)
+(Zenoh attachment   ``twin-hmac-sha256:<64 hex>``    HMAC-SHA256(run key, key expression + NUL +
+of each message                                      payload bytes), when the sender holds the run's
+above)                                               key (:mod:`twin.service.auth`; not in the schemas)
 ==================  ===============================  ==============================================
 
 Version 3 (reliability and security) gave every data message a ``stream`` id: 16 lower-case hex digits drawn at
