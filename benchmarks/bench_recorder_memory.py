@@ -3,7 +3,8 @@
 Feeds a :class:`viz.recorder.Recorder` the default stream (1 kHz, blocks of 50, Z = 15, 3000 rpm: state, truth and
 both predictions per block, as ``twin up`` records them) at ``--rate`` blocks per wall-clock second (20 = real time)
 for ``--stream`` seconds of stream, and prints the RSS every ``--every`` s of stream: once with one file
-(``--segment 0``) and once with segments of the default length, unless ``--segment`` picks one.
+(``--segment 0``) and once with segments of the default length, each in a process of its own, unless ``--segment``
+picks one.
 
     .venv/bin/python benchmarks/bench_recorder_memory.py                    # 600 s of stream at 10x real time
     .venv/bin/python benchmarks/bench_recorder_memory.py --stream 120 --rate 400
@@ -82,7 +83,14 @@ def main() -> None:
     p.add_argument("--segment", type=float, default=None,
                    help=f"segment length, s (default: one file, then {defaults.SEGMENT_S:g} s segments)")
     args = p.parse_args()
-    configs = [args.segment or None] if args.segment is not None else [None, defaults.SEGMENT_S]
+    if args.segment is None:  # each configuration in a process of its own: one's memory never weighs on the other
+        import subprocess
+
+        for seg in (0.0, defaults.SEGMENT_S):
+            subprocess.run([sys.executable, __file__, "--stream", str(args.stream), "--rate", str(args.rate),
+                            "--every", str(args.every), "--segment", str(seg)], check=True)
+        return
+    configs = [args.segment or None]
     print(f"load average at start {os.getloadavg()}")
     with tempfile.TemporaryDirectory() as tmp:
         for seg in configs:
