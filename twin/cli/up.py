@@ -46,7 +46,9 @@ from twin.service.node_cli import (
 )
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
-DRAIN_TIMEOUT = 15.0  # s for the recorder to pair the last blocks after the simulator stopped
+#: s for the recorder to pair the last blocks after the simulator stopped (a node restarted late in the run needs 10 s
+#: and more to start and catch up from the caches)
+DRAIN_TIMEOUT = 30.0
 STOP_TIMEOUT = 20.0  # s a node gets to flush and exit after SIGTERM before it is killed
 #: s between the router's polls of the nodes' twin/info while waiting or draining
 READY_POLL = 0.2
@@ -376,11 +378,9 @@ class Twin:
         while time.monotonic() < deadline:
             self.supervise()
             info = self.info()
-            if "viz" not in info:
-                if "viz" in self._pending or self.procs["viz"].poll() is not None:
-                    time.sleep(DRAIN_POLL)
-                    continue
-                break
+            if "viz" not in info:  # restarting, or still starting: it recovers the rest from the caches
+                time.sleep(DRAIN_POLL)
+                continue
             v = info["viz"]["stats"]
             if "per_bearing" in v:  # a fleet recorder: its totals
                 v = {**v, "blocks": {"state": v["blocks"]["state"]}}
