@@ -365,7 +365,7 @@ class InferNode:
                 with self._lock:
                     self.streams[bid] = stream
             cfg = self.directory.get(bid)  # a restarted simulator may state another configuration
-            if cfg is None and stream.cfg is None:
+            if stream.cfg is None and (cfg is None or stream.held):  # held blocks go first: the stream's order
                 with self._lock:
                     room = HOLD_BYTES - sum(s.held_bytes for s in self.streams.values())
                     stream.hold(payload, attachment, now, room)

@@ -56,6 +56,17 @@ def test_selectors_and_keys():
         fleet.bearing_of_key("twin/state/b7/x")
 
 
+def _exact_prediction(state: wire.Message, cfg):
+    """The exact estimator's prediction at a first block's states as the node's default state estimator makes them."""
+    from twin.physics.sensors import Measurements
+    from twin.physics.state_estimation import StateEstimator
+
+    s = StateEstimator(cfg.replace(sample_period=state.dt)).update(
+        Measurements(*(state[k] for k in ("ir_pos", "or_pos", "ir_acc", "or_acc", "f_ext"))), state["roller_angles"])
+    return ExactEstimator().predict(cfg, s.ir_pos, s.ir_vel, s.or_pos, s.or_vel, s.f_ext,
+                                    roller_angles=state["roller_angles"])
+
+
 def test_one_node_batches_bearings_holds_unknown_configs_and_refuses_misfits():
     """Offline (no session): blocks of a bearing whose configuration is unknown are held and served once it is
     learned; blocks of several bearings share one model call per model_key group; a block that does not fit its
@@ -78,10 +89,7 @@ def test_one_node_batches_bearings_holds_unknown_configs_and_refuses_misfits():
     for bid, loads, rings in out:
         ld = wire.decode(loads, kind="roller_loads", bearing_id=bid)
         assert ld.seq == 0 and ld.n == BLOCK and wire.decode(rings, kind="ring_forces").bearing_id == bid
-    exact = {b: ExactEstimator().predict(c, *(wire.decode(p[b][0])[k] for k in
-                                             ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext")),
-                                         roller_angles=wire.decode(p[b][0])["roller_angles"])
-             for b, c in (("b0", CFG), ("b1", CFG), ("b2", z13))}
+    exact = {b: _exact_prediction(wire.decode(p[b][0]), c) for b, c in (("b0", CFG), ("b1", CFG), ("b2", z13))}
     for bid, loads, _ in out:
         np.testing.assert_allclose(wire.decode(loads)["roller_loads"], exact[bid].roller_loads, rtol=1e-12)
     # misfits: b2's block sent as b0 (wrong roller count for b0), a repeated seq, a bad key
@@ -126,11 +134,9 @@ def test_held_bytes_are_bounded_and_a_new_configuration_is_taken(monkeypatch):
     assert len(node.handle_batch([("twin/state/b5", first[0])])) == len(node.handle_batch([("twin/state/b5",
                                                                                            first[1])])) == 1
     node.directory.learn("b5", z13)  # the simulator restarted as another bearing
-    restart = state_payloads("b5", z13, 1)[0]
+    restart = state_payloads("b5", z13, 1)[0].replace(wire.REPLAY_STREAM.encode(), b"5e5e5e5e5e5e5e5e")  # a new run
     old = first[2]
     assert node.handle_batch([("twin/state/b5", old)]) == [] and node.rejects.counts["wrong_rollers"] == 1
-    time.sleep(0.01)
-    node.streams["b5"].seq.restart_silence = 0.0
     assert [b for b, _, _ in node.handle_batch([("twin/state/b5", restart)])] == ["b5"]
 
 
@@ -241,7 +247,7 @@ def test_fleet_recorder_one_subtree_or_one_file_per_bearing(tmp_path, per_bearin
             assert wait_for(lambda: {"infer", "viz"} <= set(zenoh_io.query_info(s_cli, "fleet", timeout=0.3)))
             sim = FleetSim([SimNode(s_sim, c, m) for c, m in fleet_members(2, CFG, base)])
             with node_thread(sim.run):
-                assert wait_for(lambda: rec.stats()["paired"] == 2 * blocks, timeout=60), rec.stats()
+                assert wait_for(lambda: rec.stats()["paired"] == 2 * blocks, timeout=60), (rec.stats(), infer.stats())
             info = zenoh_io.query_info(s_cli, "b1")
     assert info["viz"]["stats"]["paired"] == blocks and info["viz"]["stats"]["missed_blocks"]["state"] == 0
     assert rec.stats()["rejected_total"] == 0
@@ -274,7 +280,8 @@ def test_twin_up_fleet_answers_every_block_of_every_bearing(tmp_path):
 
     port, n, duration, block = free_port(), 3, 2.0, 50
     cmd = [sys.executable, "-m", "twin.cli", "up", "--bearings", str(n), "--dented", "--port", str(port),
-           "--record", str(tmp_path / "fleet.rrd"), "--duration", str(duration), "--block", str(block)]
+           "--record", str(tmp_path / "fleet.rrd"), "--duration", str(duration), "--block", str(block),
+           "--sample-rate", "1000"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:

@@ -68,7 +68,8 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
     port, duration, rate, block = free_port(), 14.0, 1000, 50
     rrd = tmp_path / "f.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "twin.cli", "up", "--port", str(port), "--record", str(rrd),
-                             "--duration", str(duration), "--segment", "3"], stdout=subprocess.PIPE,
+                             "--duration", str(duration), "--segment", "3", "--sample-rate", str(rate),
+                             "--block", str(block)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     def node_pid(module: str) -> int:

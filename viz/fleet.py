@@ -213,6 +213,10 @@ class FleetRecorderNode:
             if cfg is None or len(self.nodes) >= self.max_bearings:
                 return self._hold(bid, key_expr, payload, attachment)
             node = self._start_bearing(bid, cfg, stack)
+            with self._lock:
+                earlier = self.held.pop(bid, ())
+            for _, k, p, a in earlier:  # what was held comes first: the stream's order
+                node.handle(k, p, a)
         return node.handle(key_expr, payload, attachment)
 
     def _hold(self, bid: str, key_expr: str, payload: bytes, attachment: bytes | None) -> bool:

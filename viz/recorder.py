@@ -354,6 +354,7 @@ class Recorder:
         if self._segment_end is None:
             self._segment_end = (math.floor(t / self.segment_s) + 1) * self.segment_s
         elif t >= self._segment_end:
+            self.flush_columns()  # the batched series of the closing segment's blocks go into it
             self.rec.flush()
             self.rec.disconnect()  # the segment's footer: a complete file
             log.info("closed recording segment %s", self.segments[-1] if self.segments else "(viewer only)")
