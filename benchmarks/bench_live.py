@@ -126,14 +126,17 @@ def main() -> None:
     ap.add_argument("--port", type=int, default=17600)
     ap.add_argument("--record", default="/tmp/bench_live.rrd")
     ap.add_argument("--payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
-                    help="twin up --payload: the format of the simulator's and the inference node's blocks")
+                    help="twin up --payload: the format of the inference node's predictions")
+    ap.add_argument("--state-payload", choices=wire.PAYLOAD_FORMATS, default=defaults.STATE_PAYLOAD,
+                    help="twin up --state-payload: the format of the simulator's state and truth blocks")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR", help="py-spy every node into DIR")
     ap.add_argument("--profile-seconds", type=float, default=20.0, metavar="S")
     args = ap.parse_args()
     ep = f"tcp/127.0.0.1:{args.port}"
     cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
            "--sample-rate", str(args.sample_rate), "--block", str(args.block), "--speed-rpm", str(args.speed_rpm),
-           "--record", args.record, "--summary-period", "5", "--payload", args.payload]
+           "--record", args.record, "--summary-period", "5", "--payload", args.payload,
+           "--state-payload", args.state_payload]
     load_before = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     sent: dict[int, float] = {}
@@ -198,7 +201,8 @@ def main() -> None:
     slope = np.polyfit(t, lag, 1)[0] * 1e3 if len(t) > 2 else float("nan")
     load_after = os.getloadavg()[0]
     print(f"twin up at {args.sample_rate:g} Hz, blocks of {args.block} ({args.sample_rate / args.block:g} msg/s), "
-          f"{args.speed_rpm:g} rpm, {args.duration:g} s, {args.payload} payloads; exit status {proc.returncode}")
+          f"{args.speed_rpm:g} rpm, {args.duration:g} s, {args.state_payload} state / {args.payload} prediction "
+          f"payloads; exit status {proc.returncode}")
     print(f"blocks answered: {len(arrivals)} (seq contiguous: {seqs == list(range(len(seqs)))})")
     print(f"payloads this client could not decode: {len(bad)}" + (f" (first: {bad[0]})" if bad else ""))
     print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "

@@ -117,7 +117,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "router on --port, clients connecting to it)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
-    add_payload_arg(p)  # passed on to the simulator and the inference node
+    add_payload_arg(p, what="the predictions (roller_loads, ring_forces)")  # passed on to the inference node
+    add_payload_arg(p, defaults.STATE_PAYLOAD, "--state-payload", "the simulator's state and truth blocks")
     recorder_actions = add_recorder_rate_args(p)  # passed on to the recorder
     g = p.add_argument_group("fleet")
     g.add_argument("--bearings", type=positive_int, default=None, metavar="N",
@@ -497,7 +498,8 @@ def _start_fleet(twin: Twin, args: argparse.Namespace, ep: str, stop: Any, rate:
     twin.wait_ready({"infer", "viz", "monitor"}, stop)
     fleet_flags = ["--bearings", str(args.bearings), "--threads", str(args.sim_threads),
                    *(["--dented"] if args.dented else [])]
-    twin.spawn("sim", _fleet_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.payload, *fleet_flags))
+    twin.spawn("sim", _fleet_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.state_payload,
+                                 *fleet_flags))
     print(f"twin up: nodes ready; streaming {args.bearings} bearings at {args.sample_rate:g} Hz in blocks of "
           f"{args.block} (subscribe to twin/roller_loads/**, twin/health/** and twin/alerts/** on {ep}); "
           "Ctrl-C to stop", flush=True)
@@ -535,7 +537,7 @@ def run(args: argparse.Namespace) -> int:
             # liveliness tokens before its first block
             wait = [] if args.wait_subscribers != defaults.WAIT_SUBSCRIBERS else ["--wait-subscribers",
                                                                                   repr(READY_TIMEOUT)]
-            twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.payload,
+            twin.spawn("sim", _node_cmd("sim_node", args, ep, *sim_args(args), "--payload", args.state_payload,
                                         "--wait-nodes", "infer,viz,monitor", *wait))
             twin.wait_ready({"infer", "viz", "monitor"}, stop)
             print(f"twin up: nodes ready; streaming {args.sample_rate:g} Hz in blocks of {args.block} at "

@@ -34,6 +34,11 @@ WAIT_SUBSCRIBERS = 10.0
 #: payload format of the published blocks (twin.service.wire.PAYLOAD_FORMATS): JSON, which any client reads; "binary"
 #: (raw little-endian arrays behind a JSON header) is the option for the twin's own streams at high rates
 PAYLOAD = "json"
+#: the simulator's state and truth blocks: binary, read by the twin's own nodes (every node reads both forms). At the
+#: 10 kHz default with JSON everywhere the four nodes fell behind (bench_live 60 s, quiet machine: latency p50 424 ms,
+#: p99 2.4 s); with binary state and truth the same run kept up (p50 13 ms, p99 56 ms). Predictions stay JSON
+#: (PAYLOAD) for outside clients.
+STATE_PAYLOAD = "binary"
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
 #: s of stream each publisher keeps in its Zenoh cache, so a restarted subscriber recovers what it missed (twice the

@@ -156,12 +156,13 @@ def sample_period(args: argparse.Namespace) -> float | None:
     return None if args.sample_rate is None else 1.0 / args.sample_rate
 
 
-def add_payload_arg(p: argparse.ArgumentParser) -> argparse.Action:
-    """--payload json|binary: the format of the blocks a node publishes (receivers read both)."""
-    return p.add_argument("--payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
-                          help=f"format of the published blocks: json (any client reads it) or binary (raw "
-                               f"little-endian arrays behind a JSON header, Zenoh encoding {wire.BINARY_ENCODING}); "
-                               f"every node reads both (default {defaults.PAYLOAD})")
+def add_payload_arg(p: argparse.ArgumentParser, default: str = defaults.PAYLOAD, flag: str = "--payload",
+                    what: str = "the published blocks") -> argparse.Action:
+    """--payload json|binary (or ``flag``): the format of the blocks a node publishes (receivers read both)."""
+    return p.add_argument(flag, choices=wire.PAYLOAD_FORMATS, default=default,
+                          help=f"format of {what}: json (any client reads it) or binary (raw little-endian arrays "
+                               f"behind a JSON header, Zenoh encoding {wire.BINARY_ENCODING}); every node reads both "
+                               f"(default {default})")
 
 
 def add_recorder_rate_args(p: argparse.ArgumentParser) -> list[argparse.Action]:
