@@ -27,6 +27,8 @@ from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, Ticker
 
 log = logging.getLogger("twin.sim")
+#: s the publishers stay up after the last block: two of the advanced publishers' heartbeats
+LINGER_S = 2 * defaults.HEARTBEAT_S
 #: s between the simulator's looks for the liveliness tokens of ``SimSettings.wait_nodes``
 NODE_POLL = 0.05
 
@@ -100,6 +102,14 @@ class SimSettings:
         if self.duration is None:
             return None
         return max(1, round(self.duration / (cfg.sample_period * self.block)))
+
+
+def linger(stop: threading.Event) -> None:
+    """Keep the publishers (and their caches) up for LINGER_S after the last block: a subscriber that missed it
+    (seen by the next heartbeat) recovers it from the cache; without this the stream's last block was sometimes
+    never answered (``twin up --duration 3``: 1 of 300 lost in 1 of 2 runs). A stop flag set by a signal skips it."""
+    if not stop.is_set():
+        stop.wait(LINGER_S)
 
 
 class SimNode:
@@ -228,6 +238,7 @@ class SimNode:
                     st = self.stats()
                     log.info("published %d blocks, sim time %.3f s, %.0f rpm, lag %.1f ms",
                              st["blocks"], st["sim_time"], st["rpm"], st["lag_s"] * 1e3)
+            linger(stop)
         log.info("stopped after %d blocks (%d samples)", self.seq, self.seq * n)
         return self.seq
 
@@ -298,5 +309,6 @@ class FleetSim:
                     st = first.stats()
                     log.info("published %d blocks of %d bearings, sim time %.3f s, lag %.1f ms", st["blocks"],
                              len(self.nodes), st["sim_time"], max(m.lag for m in self.nodes) * 1e3)
+            linger(stop)
         log.info("stopped after %d blocks per bearing", first.seq)
         return first.seq
