@@ -13,6 +13,7 @@ from sim_node import __main__ as sim_main
 from sim_node.node import SimNode, SimSettings
 from twin.config import BearingConfig
 from twin.errors import TwinError
+from twin.service import wire
 
 CFG = BearingConfig(sample_period=1e-4, integrator_step=2e-6)
 
@@ -35,11 +36,13 @@ def test_simulator_waits_for_the_nodes_it_names_and_every_block_is_answered():
         time.sleep(1.0)
         assert sim.seq == 0  # still waiting: no inference node yet
         infer = InferNode(s_inf, CFG, ExactEstimator())
+        truth_sub = s_inf.declare_subscriber(wire.key("truth", "b0"), lambda _s: None)  # truth is waited for too
         with node_thread(infer.run):
             th.join(timeout=30)
             assert published == [blocks] and time.monotonic() - t0 > 1.0
             assert wait_for(lambda: infer.stats()["blocks"] == blocks)
             assert infer.stats()["missed_blocks"] == 0
+        truth_sub.undeclare()
 
 
 def test_wait_nodes_flag_and_settings_refuse_unknown_nodes(capsys):
