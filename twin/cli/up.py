@@ -115,6 +115,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="a Zenoh JSON5 configuration for the router and every node (each still gets its own mode: "
                         "router on --port, clients connecting to it)")
+    p.add_argument("--secure", action="store_true",
+                   help="authenticated deployment: per-run Zenoh user/password for each node and for outside readers "
+                        "(twin up prints the reader's configuration file), and an access control list on the router "
+                        "(each node may put only its own keys; readers may only subscribe and query)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     add_payload_arg(p, what="the predictions (roller_loads, ring_forces)")  # passed on to the inference node
@@ -261,16 +265,23 @@ class Twin:
         if port_in_use(args.port):
             raise TwinError(f"port {args.port} on {defaults.HOST} is in use (another twin up or a Zenoh router "
                             f"serves it): stop that one or choose another --port")
+        # the run's stream key (and with --secure its Zenoh credentials): 0600 files in a 0700 directory
+        self._key_dir = Path(tempfile.mkdtemp(prefix="twin-key-"))
+        self.key_file = auth.write_key_file(self._key_dir / "stream.key", auth.new_key())
+        self.secure: Any = None
         try:
             opts = zenoh_io.router_options(args.port)
-            if args.zenoh_config is not None:
+            if args.secure:
+                from twin.service import secure
+
+                self.secure = secure.write_deployment(self._key_dir, self.endpoint)
+                opts = zenoh_io.ZenohOptions(mode="router", config_file=self.secure.router)
+            elif args.zenoh_config is not None:
                 opts = zenoh_io.ZenohOptions(mode="router", listen=opts.listen, config_file=args.zenoh_config)
             self.router = zenoh_io.open_session(opts)
         except TwinError as exc:
+            shutil.rmtree(self._key_dir, ignore_errors=True)
             raise TwinError(f"cannot start the Zenoh router on {self.endpoint}: {exc}") from None
-        # the run's stream key: a 0600 file in a 0700 directory, named to the nodes by an environment variable
-        self._key_dir = Path(tempfile.mkdtemp(prefix="twin-key-"))
-        self.key_file = auth.write_key_file(self._key_dir / "stream.key", auth.new_key())
         self._env = {**os.environ, "PYTHONUNBUFFERED": "1", auth.KEY_FILE_ENV: str(self.key_file),
                      PARENT_PID_ENV: str(os.getpid())}
         self._env.pop(auth.KEY_ENV, None)
@@ -293,7 +304,10 @@ class Twin:
                 "max_restarts": self.args.max_restarts, "segments": segs, "uptime_s": time.monotonic() - self.t0}
 
     def spawn(self, name: str, cmd: list[str]) -> None:
-        """Start a node process in its own session (Ctrl-C reaches only `twin up`), dying with `twin up`."""
+        """Start a node process in its own session (Ctrl-C reaches only `twin up`), dying with `twin up`; with
+        --secure it joins with its role's Zenoh configuration (its credentials)."""
+        if self.secure is not None and "--zenoh-config" not in cmd:
+            cmd = [*cmd, "--zenoh-config", str(self.secure.clients[name])]
         self.cmds[name] = cmd
         self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env=self._env, preexec_fn=die_with_parent)
 
@@ -332,7 +346,8 @@ class Twin:
             if n >= self.args.max_restarts:
                 self.failed[name] = f"exited with status {rc} after {n} restart(s)"
                 event["action"] = "gave up"
-                raise TwinError(f"the {name} node exited with status {rc} and has used its {n} restart(s)")
+                raise TwinError(f"the {name} node exited with status {rc} and has used its {n} restart(s)"
+                                f"{self._secure_hint(name)}")
             delay = min(BACKOFF_MAX_S, BACKOFF_FIRST_S * 2 ** n)
             event["action"] = f"restart in {delay:g} s"
             self._pending[name] = now + delay
@@ -358,6 +373,13 @@ class Twin:
                 cmd = [*cmd, "--resume", f"{done['stream']}:{done['last_seq'] - margin}"]
         return cmd
 
+    def _secure_hint(self, name: str) -> str:
+        """Under --secure, the likely cause of a node that never joined: its credentials (else empty)."""
+        if self.secure is None:
+            return ""
+        return (f" (--secure: the router refuses a client whose user/password it does not know, and the access "
+                f"control hides what a role may not do; check {self.secure.clients.get(name, self.secure.router)})")
+
     def wait_ready(self, names: set[str], stop: Any) -> None:
         """Block until the named nodes answer on twin/info (TwinError after READY_TIMEOUT)."""
         deadline = time.monotonic() + READY_TIMEOUT
@@ -368,7 +390,9 @@ class Twin:
             if names <= set(self.info()):
                 return
             if time.monotonic() > deadline:
-                raise TwinError(f"nodes {sorted(names)} did not come up within {READY_TIMEOUT:.0f} s")
+                missing = sorted(names - set(self.info()))
+                raise TwinError(f"nodes {missing} did not come up within {READY_TIMEOUT:.0f} s"
+                                f"{''.join(dict.fromkeys(self._secure_hint(n) for n in missing))}")
             time.sleep(READY_POLL)
 
     def drain(self) -> dict[str, dict[str, Any]]:
@@ -513,6 +537,9 @@ def run(args: argparse.Namespace) -> int:
         raise TwinError(f"--record must end in .rrd, got {args.record}")
     if not args.bearings and (args.dented or args.per_bearing_files or args.sim_threads != 1):
         raise TwinError("--dented, --per-bearing-files and --sim-threads need --bearings")
+    if args.secure and args.zenoh_config is not None:
+        raise TwinError("--secure writes its own Zenoh configurations (credentials, access control); drop "
+                        "--zenoh-config")
     stop = zenoh_io.stop_on_signals()
     twin = Twin(args)
     codes: dict[str, int | None] = {}
@@ -523,6 +550,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
+        if twin.secure is not None:
+            print(f"twin up: --secure: authenticated clients only, access control on; outside readers connect with "
+                  f"the Zenoh configuration {twin.secure.clients['reader']} (valid for this run)", flush=True)
         rate = ["--sample-rate", repr(float(args.sample_rate))]  # every receiver checks dt against the configured rate
         if args.bearings:
             _start_fleet(twin, args, ep, stop, rate)

@@ -1,0 +1,123 @@
+"""``twin up --secure``: per-run credentials and the router's access control, in process and end to end."""
+
+from __future__ import annotations
+
+import os
+import re
+import stat
+import subprocess
+import sys
+import time
+
+import pytest
+import zenoh
+from livehelp import free_port, wait_for
+
+from twin.service import secure
+
+RATE, BLOCK, DURATION = 1000, 50, 2.0
+BLOCKS = round(DURATION * RATE / BLOCK)  # what the simulator publishes in --duration
+
+
+def _open(cfg: zenoh.Config) -> zenoh.Session:
+    return zenoh.open(cfg)
+
+
+def _plain_client(endpoint: str) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def test_deployment_files_are_private_and_each_role_puts_only_its_keys(tmp_path):
+    d = secure.write_deployment(tmp_path, "tcp/127.0.0.1:7447")
+    assert set(d.clients) == set(secure.ROLES)
+    for path in [d.router, *d.clients.values(), tmp_path / "zenoh-users.txt"]:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+    users = (tmp_path / "zenoh-users.txt").read_text().split()
+    assert [u.split(":")[0] for u in users] == list(secure.ROLES)
+    assert len({u.split(":")[1] for u in users}) == len(secure.ROLES)  # one random password per role
+    acl = secure.acl()
+    rules = {r["id"]: r for r in acl["rules"]}
+    by_role = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
+    assert acl["default_permission"] == "deny"
+    for role in (secure.READER, "viz"):  # readers and the recorder put nothing
+        assert not any("put" in rules[r]["messages"] and "ingress" in rules[r]["flows"] for r in by_role[role])
+    assert "serve" not in by_role[secure.READER]
+    assert rules["put_sim"]["key_exprs"][:1] == ["twin/state/**"]
+
+
+@pytest.fixture
+def secure_router(tmp_path):
+    """A router with --secure's configuration on a free port, and its deployment."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    d = secure.write_deployment(tmp_path, ep)
+    with zenoh.open(zenoh.Config.from_file(str(d.router))) as r:
+        yield ep, d, r
+
+
+def test_router_refuses_missing_or_wrong_credentials(secure_router):
+    ep, d, _ = secure_router
+    with pytest.raises(zenoh.ZError):
+        _open(_plain_client(ep))
+    wrong = zenoh.Config.from_file(str(d.clients["reader"]))
+    wrong.insert_json5("transport/auth/usrpwd/password", '"not-the-password"')
+    with pytest.raises(zenoh.ZError):
+        _open(wrong)
+
+
+def test_acl_lets_each_role_put_only_its_own_keys(secure_router):
+    _, d, _ = secure_router
+    got: list[str] = []
+    with (zenoh.open(zenoh.Config.from_file(str(d.clients["reader"]))) as reader,
+          zenoh.open(zenoh.Config.from_file(str(d.clients["sim"]))) as sim,
+          zenoh.open(zenoh.Config.from_file(str(d.clients["infer"]))) as infer):
+        sub = reader.declare_subscriber("twin/**", lambda s: got.append(str(s.key_expr)))
+        # the subscription reaches the router before the puts: retry the allowed put until it arrives
+        assert wait_for(lambda: (sim.put("twin/state/b0", b"ok"), "twin/state/b0" in got)[1], timeout=10, step=0.2)
+        sim.put("twin/roller_loads/b0", b"denied")  # not the simulator's key
+        infer.put("twin/state/b0", b"denied")  # not the inference node's
+        infer.put("twin/roller_loads/b0", b"ok")
+        reader.put("twin/truth/b0", b"denied")  # the reader's own put reaches its own subscriber only
+        assert wait_for(lambda: "twin/roller_loads/b0" in got, timeout=10)
+        time.sleep(0.3)
+        sub.undeclare()
+    assert got.count("twin/roller_loads/b0") == 1  # the infer node's, not the simulator's
+    assert got.count("twin/truth/b0") == 1 and set(got) == {"twin/state/b0", "twin/roller_loads/b0", "twin/truth/b0"}
+
+
+def test_twin_up_secure_end_to_end(tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--secure", "--port", str(port), "--record",
+           str(tmp_path / "up.rrd"), "--duration", str(DURATION), "--sample-rate", str(RATE), "--block", str(BLOCK)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines = []
+    try:
+        reader_cfg = None
+        for line in proc.stdout:
+            lines.append(line)
+            if m := re.search(r"Zenoh configuration (\S+zenoh-reader\.json5)", line):
+                reader_cfg = m.group(1)
+                break
+        assert reader_cfg, "".join(lines)
+        with pytest.raises(zenoh.ZError):  # no credentials: no connection
+            _open(_plain_client(ep))
+        loads = []
+        with zenoh.open(zenoh.Config.from_file(reader_cfg)) as reader:
+            reader.declare_subscriber("twin/roller_loads/b0", lambda s: loads.append(s.payload.to_bytes()))
+            assert wait_for(lambda: bool(loads), timeout=120), "the reader saw no roller_loads"
+            reader.put("twin/state/b0", b'{"forged": true}')  # denied by the router's ACL: no node sees it
+            out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = "".join(lines) + out
+    assert proc.returncode == 0, out + err
+    assert f"published {BLOCKS}, answered {BLOCKS}, recorded {BLOCKS}, paired {BLOCKS}" in out, out
+    assert "rejected: sim none; infer none; monitor none; viz none" in out, out  # the forged block never arrived
+    assert loads
