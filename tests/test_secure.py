@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import stat
 import subprocess
 import sys
@@ -13,14 +14,11 @@ import pytest
 import zenoh
 from livehelp import free_port, wait_for
 
-from twin.service import secure
+from twin.errors import TwinError
+from twin.service import secure, zenoh_io
 
 RATE, BLOCK, DURATION = 1000, 50, 2.0
 BLOCKS = round(DURATION * RATE / BLOCK)  # what the simulator publishes in --duration
-
-
-def _open(cfg: zenoh.Config) -> zenoh.Session:
-    return zenoh.open(cfg)
 
 
 def _plain_client(endpoint: str) -> zenoh.Config:
@@ -32,9 +30,10 @@ def _plain_client(endpoint: str) -> zenoh.Config:
 
 
 def test_deployment_files_are_private_and_each_role_puts_only_its_keys(tmp_path):
-    d = secure.write_deployment(tmp_path, "tcp/127.0.0.1:7447")
+    d = secure.write_deployment(tmp_path, "127.0.0.1", 7447)
     assert set(d.clients) == set(secure.ROLES)
-    for path in [d.router, *d.clients.values(), tmp_path / "zenoh-users.txt"]:
+    assert not (tmp_path / "ca.key").exists()  # nothing else can be signed with this run's CA
+    for path in tmp_path.iterdir():
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
     users = (tmp_path / "zenoh-users.txt").read_text().split()
     assert [u.split(":")[0] for u in users] == list(secure.ROLES)
@@ -49,23 +48,28 @@ def test_deployment_files_are_private_and_each_role_puts_only_its_keys(tmp_path)
     assert rules["put_sim"]["key_exprs"][:1] == ["twin/state/**"]
 
 
-@pytest.fixture
-def secure_router(tmp_path):
-    """A router with --secure's configuration on a free port, and its deployment."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    d = secure.write_deployment(tmp_path, ep)
+@pytest.fixture(params=[True, False], ids=["tls", "tcp"])
+def secure_router(tmp_path, request):
+    """A router with --secure's configuration on a free port (over TLS and over TCP), and its deployment."""
+    d = secure.write_deployment(tmp_path, "127.0.0.1", free_port(), tls=request.param)
+    assert d.endpoint.startswith("tls/" if request.param else "tcp/")
     with zenoh.open(zenoh.Config.from_file(str(d.router))) as r:
-        yield ep, d, r
+        yield d.endpoint, d, r
 
 
-def test_router_refuses_missing_or_wrong_credentials(secure_router):
+def test_router_refuses_missing_or_wrong_credentials(secure_router, tmp_path):
     ep, d, _ = secure_router
     with pytest.raises(zenoh.ZError):
-        _open(_plain_client(ep))
-    wrong = zenoh.Config.from_file(str(d.clients["reader"]))
-    wrong.insert_json5("transport/auth/usrpwd/password", '"not-the-password"')
+        zenoh.open(_plain_client(ep))
+    anonymous = zenoh.Config.from_file(str(d.clients["reader"]))  # the CA, but no user
+    anonymous.insert_json5("transport/auth/usrpwd", "{}")
     with pytest.raises(zenoh.ZError):
-        _open(wrong)
+        zenoh.open(anonymous)
+    wrong = d.clients["reader"].read_text().replace(d.clients["reader"].read_text().split('"password": "')[1]
+                                                    .split('"')[0], "not-the-password")
+    (tmp_path / "wrong.json5").write_text(wrong)
+    with pytest.raises(TwinError, match="as user 'reader': is the router up, and does it know this user"):
+        zenoh_io.open_session(zenoh_io.ZenohOptions(mode="client", config_file=tmp_path / "wrong.json5"))
 
 
 def test_acl_lets_each_role_put_only_its_own_keys(secure_router):
@@ -105,7 +109,7 @@ def test_twin_up_secure_end_to_end(tmp_path):
                 break
         assert reader_cfg, "".join(lines)
         with pytest.raises(zenoh.ZError):  # no credentials: no connection
-            _open(_plain_client(ep))
+            zenoh.open(_plain_client(ep))
         loads = []
         with zenoh.open(zenoh.Config.from_file(reader_cfg)) as reader:
             reader.declare_subscriber("twin/roller_loads/b0", lambda s: loads.append(s.payload.to_bytes()))
@@ -121,3 +125,5 @@ def test_twin_up_secure_end_to_end(tmp_path):
     assert f"published {BLOCKS}, answered {BLOCKS}, recorded {BLOCKS}, paired {BLOCKS}" in out, out
     assert "rejected: sim none; infer none; monitor none; viz none" in out, out  # the forged block never arrived
     assert loads
+    if shutil.which("openssl"):  # the certificates are made with it; without it the run stays on tcp/
+        assert f"Zenoh router on tls/127.0.0.1:{port}" in out and "TLS with this run's CA" in out, out

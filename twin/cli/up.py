@@ -274,7 +274,8 @@ class Twin:
             if args.secure:
                 from twin.service import secure
 
-                self.secure = secure.write_deployment(self._key_dir, self.endpoint)
+                self.secure = secure.write_deployment(self._key_dir, defaults.HOST, args.port)
+                self.endpoint = self.secure.endpoint
                 opts = zenoh_io.ZenohOptions(mode="router", config_file=self.secure.router)
             elif args.zenoh_config is not None:
                 opts = zenoh_io.ZenohOptions(mode="router", listen=opts.listen, config_file=args.zenoh_config)
@@ -551,8 +552,11 @@ def run(args: argparse.Namespace) -> int:
         ep = twin.endpoint
         print(f"twin up: Zenoh router on {ep}; recording to {args.record}", flush=True)
         if twin.secure is not None:
-            print(f"twin up: --secure: authenticated clients only, access control on; outside readers connect with "
-                  f"the Zenoh configuration {twin.secure.clients['reader']} (valid for this run)", flush=True)
+            tls = (f"TLS with this run's CA {twin.secure.ca}" if twin.secure.ca else
+                   "no TLS (openssl not on PATH or failed: authenticated but not encrypted)")
+            print(f"twin up: --secure: authenticated clients only, access control on, {tls}; outside readers "
+                  f"connect with the Zenoh configuration {twin.secure.clients['reader']} (valid for this run)",
+                  flush=True)
         rate = ["--sample-rate", repr(float(args.sample_rate))]  # every receiver checks dt against the configured rate
         if args.bearings:
             _start_fleet(twin, args, ep, stop, rate)

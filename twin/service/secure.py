@@ -8,6 +8,10 @@ query under ``twin/**``; the nodes may also answer queries and declare livelines
 ``twin/alive/**`` and the zenoh.ext advanced publishers' and subscribers' ``@adv`` keys (cache, heartbeats,
 detection). ``reader`` may only subscribe and query. A client without credentials, or with wrong ones, cannot
 connect to the router at all.
+
+With ``openssl`` on PATH the run also gets its own certificate authority and a server certificate for the loopback
+address (ECDSA P-256, valid :data:`CERT_DAYS` days), the router listens on ``tls/`` and every client configuration
+names the CA; without it the run stays on ``tcp/`` (authenticated and access-controlled, not encrypted).
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +29,11 @@ from typing import Any
 NODE_ROLES = ("sim", "infer", "monitor", "viz")
 READER = "reader"
 ROLES = (*NODE_ROLES, READER)
+#: days the run's certificates are valid, and the curve of their keys
+CERT_DAYS = 2
+CURVE = "prime256v1"
+#: s the openssl calls may take
+OPENSSL_TIMEOUT_S = 30.0
 #: bytes of each generated password (hex-encoded in the files)
 PASSWORD_BYTES = 24
 #: the key expressions each role may put on (the zenoh.ext ``@adv`` keys below them included)
@@ -71,10 +82,13 @@ def acl(roles: tuple[str, ...] = ROLES) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Deployment:
-    """The files of one secure run: the router's configuration and each role's client configuration."""
+    """The files of one secure run: the router's configuration, each role's client configuration, the endpoint
+    the router listens on (``tls/`` when certificates were made), and the CA certificate (None without TLS)."""
 
     router: Path
     clients: dict[str, Path]
+    endpoint: str
+    ca: Path | None = None
 
 
 def _write(path: Path, text: str) -> Path:
@@ -84,22 +98,64 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
-def client_config(role: str, password: str, endpoint: str) -> dict[str, Any]:
-    """A Zenoh client configuration of ``role`` connecting to ``endpoint`` with its credentials."""
+def _openssl(*args: str) -> None:
+    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=OPENSSL_TIMEOUT_S)
+
+
+def make_certificates(directory: Path, host: str) -> tuple[Path, Path, Path] | None:
+    """A new CA and a server certificate for ``host`` (an IP address) signed by it, with openssl: (CA certificate,
+    server certificate, server key), all 0600 in ``directory``; None without openssl on PATH or when it fails."""
+    if shutil.which("openssl") is None:
+        return None
+    d = Path(directory)
+    ca, ca_key, cert, key, csr, ext = (d / n for n in ("ca.pem", "ca.key", "server.pem", "server.key", "server.csr",
+                                                         "server.ext"))
+    ec = ["-newkey", "ec", "-pkeyopt", f"ec_paramgen_curve:{CURVE}", "-nodes"]
+    try:
+        _openssl("req", "-x509", *ec, "-days", str(CERT_DAYS), "-subj", "/CN=twin-up-ca", "-keyout", str(ca_key),
+                 "-out", str(ca))
+        _openssl("req", *ec, "-subj", f"/CN={host}", "-keyout", str(key), "-out", str(csr))
+        _write(ext, f"subjectAltName=IP:{host}\nbasicConstraints=critical,CA:FALSE\n"
+                    "keyUsage=digitalSignature\nextendedKeyUsage=serverAuth\n")
+        _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca_key), "-CAcreateserial",
+                 "-days", str(CERT_DAYS), "-extfile", str(ext), "-out", str(cert))
+    except (subprocess.SubprocessError, OSError):
+        return None
+    finally:
+        for f in d.iterdir():
+            f.chmod(0o600)
+    ca_key.unlink()  # nothing else is signed this run
+    return ca, cert, key
+
+
+def client_config(role: str, password: str, endpoint: str, ca: Path | None = None) -> dict[str, Any]:
+    """A Zenoh client configuration of ``role`` connecting to ``endpoint`` with its credentials (trusting ``ca``
+    for a ``tls/`` endpoint)."""
+    transport: dict[str, Any] = {"auth": {"usrpwd": {"user": role, "password": password}}}
+    if ca is not None:
+        transport["link"] = {"tls": {"root_ca_certificate": str(ca)}}
     return {"mode": "client", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}},
-            "transport": {"auth": {"usrpwd": {"user": role, "password": password}}}}
+            "transport": transport}
 
 
-def write_deployment(directory: Path, endpoint: str) -> Deployment:
+def write_deployment(directory: Path, host: str, port: int, tls: bool = True) -> Deployment:
     """Draw a password per role and write (0600, into ``directory``, which should be 0700) the router's dictionary
-    and configuration (listening on ``endpoint``) and one client configuration per role."""
+    and configuration (listening on ``host:port``, over TLS when ``tls`` and openssl can make the certificates) and
+    one client configuration per role."""
     directory = Path(directory)
     passwords = {role: secrets.token_hex(PASSWORD_BYTES) for role in ROLES}
     dictionary = _write(directory / "zenoh-users.txt", "".join(f"{r}:{p}\n" for r, p in passwords.items()))
+    transport: dict[str, Any] = {"auth": {"usrpwd": {"dictionary_file": str(dictionary)}}}
+    certs = make_certificates(directory, host) if tls else None
+    ca = None
+    if certs is not None:
+        ca, cert, key = certs
+        transport["link"] = {"tls": {"listen_certificate": str(cert), "listen_private_key": str(key)}}
+    endpoint = f"{'tls' if certs else 'tcp'}/{host}:{port}"
     router = {"mode": "router", "listen": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}},
-              "transport": {"auth": {"usrpwd": {"dictionary_file": str(dictionary)}}}, "access_control": acl()}
+              "transport": transport, "access_control": acl()}
     clients = {role: _write(directory / f"zenoh-{role}.json5",
-                            json.dumps(client_config(role, pw, endpoint), indent=2) + "\n")
+                            json.dumps(client_config(role, pw, endpoint, ca), indent=2) + "\n")
                for role, pw in passwords.items()}
     return Deployment(router=_write(directory / "zenoh-router.json5", json.dumps(router, indent=2) + "\n"),
-                      clients=clients)
+                      clients=clients, endpoint=endpoint, ca=ca)

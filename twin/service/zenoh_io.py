@@ -117,10 +117,14 @@ def zenoh_message(exc: BaseException) -> str:
 
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a session; a peer opens even when the router is not up yet and connects when it is."""
+    cfg = build_config(opts)
     try:
-        return zenoh.open(build_config(opts))
+        return zenoh.open(cfg)
     except zenoh.ZError as exc:
-        raise TwinError(f"cannot open a Zenoh session ({opts.mode or 'peer'}): {zenoh_message(exc)}") from None
+        user = json.loads(cfg.get_json("transport/auth/usrpwd/user") or "null")
+        hint = (f" (as user {user!r}: is the router up, and does it know this user and password? A router with "
+                f"authentication refuses wrong or missing credentials)" if user else "")
+        raise TwinError(f"cannot open a Zenoh session ({opts.mode or 'peer'}): {zenoh_message(exc)}{hint}") from None
 
 
 def router_options(port: int = defaults.PORT, host: str = defaults.HOST) -> ZenohOptions:
