@@ -5,20 +5,25 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import stat
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
 from livehelp import free_port, wait_for
+from test_supervision import children
 
 from twin.errors import TwinError
 from twin.service import secure, zenoh_io
 
 RATE, BLOCK, DURATION = 1000, 50, 2.0
 BLOCKS = round(DURATION * RATE / BLOCK)  # what the simulator publishes in --duration
+#: the restart test's stream (s) and when its inference node is killed (s after the nodes are ready)
+KILL_DURATION, KILL_AFTER_S = 6.0, 2.0
 
 
 def _plain_client(endpoint: str) -> zenoh.Config:
@@ -127,3 +132,31 @@ def test_twin_up_secure_end_to_end(tmp_path):
     assert loads
     if shutil.which("openssl"):  # the certificates are made with it; without it the run stays on tcp/
         assert f"Zenoh router on tls/127.0.0.1:{port}" in out and "TLS with this run's CA" in out, out
+
+
+def test_twin_up_secure_restarted_node_recovers_from_the_caches(tmp_path):
+    """The ACL lets a publisher's cache answer a restarted node (its replies on its own keys): nothing is lost."""
+    port = free_port()
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--secure", "--port", str(port), "--record",
+           str(tmp_path / "up.rrd"), "--duration", str(KILL_DURATION), "--sample-rate", str(RATE), "--block",
+           str(BLOCK)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "nodes ready" in line:
+                break
+        time.sleep(KILL_AFTER_S)
+        (infer,) = [k for k in children(proc.pid) if "infer_node" in Path(f"/proc/{k}/cmdline").read_text()]
+        os.kill(infer, signal.SIGKILL)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = "".join(lines) + out
+    assert proc.returncode == 0, out + err
+    n = round(KILL_DURATION * RATE / BLOCK)
+    assert f"published {n}," in out and "lost 0," in out and "restarts: infer 1" in out, out

@@ -36,7 +36,8 @@ CURVE = "prime256v1"
 OPENSSL_TIMEOUT_S = 30.0
 #: bytes of each generated password (hex-encoded in the files)
 PASSWORD_BYTES = 24
-#: the key expressions each role may put on (the zenoh.ext ``@adv`` keys below them included)
+#: the key expressions each role may put on and answer queries with (its cache's replies; the zenoh.ext ``@adv`` keys
+#: below them included)
 PUT_KEYS: dict[str, tuple[str, ...]] = {
     "sim": ("twin/state/**", "twin/truth/**"),
     "infer": ("twin/roller_loads/**", "twin/ring_forces/**"),
@@ -72,7 +73,9 @@ def acl(roles: tuple[str, ...] = ROLES) -> dict[str, Any]:
     for role in roles:
         ids = ["deliver", "observe", *(["serve"] if role in NODE_ROLES else [])]
         if PUT_KEYS[role]:
-            rules.append({"id": f"put_{role}", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
+            # reply: a publisher's cache answers a recovering subscriber with samples on its own keys
+            rules.append({"id": f"put_{role}", "messages": ["put", "reply"], "flows": ["ingress"],
+                          "permission": "allow",
                           "key_exprs": _adv(PUT_KEYS[role])})
             ids.append(f"put_{role}")
         policies.append({"id": f"policy_{role}", "rules": ids, "subjects": [role]})
