@@ -1,0 +1,162 @@
+"""``twin up --secure``: per-run credentials and the router's access control, in process and end to end."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from livehelp import free_port, wait_for
+from test_supervision import children
+
+from twin.errors import TwinError
+from twin.service import secure, zenoh_io
+
+RATE, BLOCK, DURATION = 1000, 50, 2.0
+BLOCKS = round(DURATION * RATE / BLOCK)  # what the simulator publishes in --duration
+#: the restart test's stream (s) and when its inference node is killed (s after the nodes are ready)
+KILL_DURATION, KILL_AFTER_S = 6.0, 2.0
+
+
+def _plain_client(endpoint: str) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def test_deployment_files_are_private_and_each_role_puts_only_its_keys(tmp_path):
+    d = secure.write_deployment(tmp_path, "127.0.0.1", 7447)
+    assert set(d.clients) == set(secure.ROLES)
+    assert not (tmp_path / "ca.key").exists()  # nothing else can be signed with this run's CA
+    for path in tmp_path.iterdir():
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+    users = (tmp_path / "zenoh-users.txt").read_text().split()
+    assert [u.split(":")[0] for u in users] == list(secure.ROLES)
+    assert len({u.split(":")[1] for u in users}) == len(secure.ROLES)  # one random password per role
+    acl = secure.acl()
+    rules = {r["id"]: r for r in acl["rules"]}
+    by_role = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
+    assert acl["default_permission"] == "deny"
+    for role in (secure.READER, "viz"):  # readers and the recorder put nothing
+        assert not any("put" in rules[r]["messages"] and "ingress" in rules[r]["flows"] for r in by_role[role])
+    assert "serve" not in by_role[secure.READER]
+    assert rules["put_sim"]["key_exprs"][:1] == ["twin/state/**"]
+
+
+@pytest.fixture(params=[True, False], ids=["tls", "tcp"])
+def secure_router(tmp_path, request):
+    """A router with --secure's configuration on a free port (over TLS and over TCP), and its deployment."""
+    d = secure.write_deployment(tmp_path, "127.0.0.1", free_port(), tls=request.param)
+    assert d.endpoint.startswith("tls/" if request.param else "tcp/")
+    with zenoh.open(zenoh.Config.from_file(str(d.router))) as r:
+        yield d.endpoint, d, r
+
+
+def test_router_refuses_missing_or_wrong_credentials(secure_router, tmp_path):
+    ep, d, _ = secure_router
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(_plain_client(ep))
+    anonymous = zenoh.Config.from_file(str(d.clients["reader"]))  # the CA, but no user
+    anonymous.insert_json5("transport/auth/usrpwd", "{}")
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(anonymous)
+    wrong = d.clients["reader"].read_text().replace(d.clients["reader"].read_text().split('"password": "')[1]
+                                                    .split('"')[0], "not-the-password")
+    (tmp_path / "wrong.json5").write_text(wrong)
+    with pytest.raises(TwinError, match="as user 'reader': is the router up, and does it know this user"):
+        zenoh_io.open_session(zenoh_io.ZenohOptions(mode="client", config_file=tmp_path / "wrong.json5"))
+
+
+def test_acl_lets_each_role_put_only_its_own_keys(secure_router):
+    _, d, _ = secure_router
+    got: list[str] = []
+    with (zenoh.open(zenoh.Config.from_file(str(d.clients["reader"]))) as reader,
+          zenoh.open(zenoh.Config.from_file(str(d.clients["sim"]))) as sim,
+          zenoh.open(zenoh.Config.from_file(str(d.clients["infer"]))) as infer):
+        sub = reader.declare_subscriber("twin/**", lambda s: got.append(str(s.key_expr)))
+        # the subscription reaches the router before the puts: retry the allowed put until it arrives
+        assert wait_for(lambda: (sim.put("twin/state/b0", b"ok"), "twin/state/b0" in got)[1], timeout=10, step=0.2)
+        sim.put("twin/roller_loads/b0", b"denied")  # not the simulator's key
+        infer.put("twin/state/b0", b"denied")  # not the inference node's
+        infer.put("twin/roller_loads/b0", b"ok")
+        reader.put("twin/truth/b0", b"denied")  # the reader's own put reaches its own subscriber only
+        assert wait_for(lambda: "twin/roller_loads/b0" in got, timeout=10)
+        time.sleep(0.3)
+        sub.undeclare()
+    assert got.count("twin/roller_loads/b0") == 1  # the infer node's, not the simulator's
+    assert got.count("twin/truth/b0") == 1 and set(got) == {"twin/state/b0", "twin/roller_loads/b0", "twin/truth/b0"}
+
+
+def test_twin_up_secure_end_to_end(tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--secure", "--port", str(port), "--record",
+           str(tmp_path / "up.rrd"), "--duration", str(DURATION), "--sample-rate", str(RATE), "--block", str(BLOCK)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines = []
+    try:
+        reader_cfg = None
+        for line in proc.stdout:
+            lines.append(line)
+            if m := re.search(r"Zenoh configuration (\S+zenoh-reader\.json5)", line):
+                reader_cfg = m.group(1)
+                break
+        assert reader_cfg, "".join(lines)
+        with pytest.raises(zenoh.ZError):  # no credentials: no connection
+            zenoh.open(_plain_client(ep))
+        loads = []
+        with zenoh.open(zenoh.Config.from_file(reader_cfg)) as reader:
+            reader.declare_subscriber("twin/roller_loads/b0", lambda s: loads.append(s.payload.to_bytes()))
+            assert wait_for(lambda: bool(loads), timeout=120), "the reader saw no roller_loads"
+            reader.put("twin/state/b0", b'{"forged": true}')  # denied by the router's ACL: no node sees it
+            out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = "".join(lines) + out
+    assert proc.returncode == 0, out + err
+    assert f"published {BLOCKS}, answered {BLOCKS}, recorded {BLOCKS}, paired {BLOCKS}" in out, out
+    assert "rejected: sim none; infer none; monitor none; viz none" in out, out  # the forged block never arrived
+    assert loads
+    if shutil.which("openssl"):  # the certificates are made with it; without it the run stays on tcp/
+        assert f"Zenoh router on tls/127.0.0.1:{port}" in out and "TLS with this run's CA" in out, out
+
+
+def test_twin_up_secure_restarted_node_recovers_from_the_caches(tmp_path):
+    """The ACL lets a publisher's cache answer a restarted node (its replies on its own keys): nothing is lost."""
+    port = free_port()
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--secure", "--port", str(port), "--record",
+           str(tmp_path / "up.rrd"), "--duration", str(KILL_DURATION), "--sample-rate", str(RATE), "--block",
+           str(BLOCK)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "nodes ready" in line:
+                break
+        time.sleep(KILL_AFTER_S)
+        (infer,) = [k for k in children(proc.pid) if "infer_node" in Path(f"/proc/{k}/cmdline").read_text()]
+        os.kill(infer, signal.SIGKILL)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = "".join(lines) + out
+    assert proc.returncode == 0, out + err
+    n = round(KILL_DURATION * RATE / BLOCK)
+    assert f"published {n}," in out and "lost 0," in out and "restarts: infer 1" in out, out
