@@ -23,7 +23,9 @@ from twin.service import secure, zenoh_io
 RATE, BLOCK, DURATION = 1000, 50, 2.0
 BLOCKS = round(DURATION * RATE / BLOCK)  # what the simulator publishes in --duration
 #: the restart test's stream (s) and when its inference node is killed (s after the nodes are ready)
-KILL_DURATION, KILL_AFTER_S = 6.0, 2.0
+#: the kill 2 s in, the stream 12 s long: the caches live in the publishers' processes, so the restarted node
+#: (3-5 s to come back) must be up before the simulator ends (a 6 s stream lost the backlog in 1 of 2 runs)
+KILL_DURATION, KILL_AFTER_S = 12.0, 2.0
 
 
 def _plain_client(endpoint: str) -> zenoh.Config:
