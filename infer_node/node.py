@@ -100,6 +100,7 @@ class BearingStream:
         self.estimator_settings = estimator_settings
         #: the stream's state estimator (made at its first block, at that block's dt)
         self.state_estimator: StateEstimator | None = None
+        self._estimator_key: tuple[BearingConfig, float] | None = None  # (configuration, dt) it was made for
         #: (stream id, seq): the last block an earlier process of this node answered; the blocks up to it that the
         #: publisher's cache delivers again are skipped (counted in ``skipped``), so a restart resumes at the next one
         self.resume = resume
@@ -160,9 +161,11 @@ class BearingStream:
 
         assert self.cfg is not None
         se = self.state_estimator
-        if se is None or se.cfg != self.cfg.replace(sample_period=state.dt):
+        # the key is compared, not a replaced configuration: BearingConfig.replace validates, per block
+        if se is None or self._estimator_key != (self.cfg, state.dt):
             se = self.state_estimator = StateEstimator(self.cfg.replace(sample_period=state.dt),
                                                        self.estimator_settings)
+            self._estimator_key = (self.cfg, state.dt)
         meas = Measurements(*(state[k] for k in ("ir_pos", "or_pos", "ir_acc", "or_acc", "f_ext")))
         return se.update(meas, state["roller_angles"])
 
