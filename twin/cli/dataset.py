@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from twin.argtypes import nonneg_float, positive_int
+from twin.argtypes import nonneg_float, nonneg_int, positive_int
 from twin.config import BearingConfig
 from twin.physics.paper import PAPER_LOADS, PAPER_ROLLERS, PAPER_SAMPLES, TRAIN_ROLLERS
 
@@ -27,17 +27,6 @@ def _int_list(text: str) -> tuple[int, ...]:
     return vals
 
 
-def _nonneg_int(text: str) -> int:
-    """argparse type: one integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from exc
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
-    return v
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``dataset`` subcommand."""
     p = sub.add_parser("dataset", help="generate the paper's training/test data set and a rotating set",
@@ -56,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"samples per trajectory (default {PAPER_SAMPLES})")
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="base bearing configuration")
     r = p.add_argument_group("rotating set (training roller counts only; Z = 15 is never trained on)")
-    r.add_argument("--rotating-speeds", type=_nonneg_int, default=ROTATING_SPEEDS, metavar="N",
+    r.add_argument("--rotating-speeds", type=nonneg_int, default=ROTATING_SPEEDS, metavar="N",
                    help=f"shaft speeds per (Z, F0), each its own trajectory (default {ROTATING_SPEEDS}; 0 = none)")
     r.add_argument("--rotating-loads", type=_int_list, default=ROTATING_LOADS,
                    help=f"comma-separated F0 values in N (default {','.join(map(str, ROTATING_LOADS))})")
