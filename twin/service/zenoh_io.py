@@ -15,7 +15,7 @@ import queue
 import re
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -223,39 +223,28 @@ def serve_info(session: zenoh.Session, bearing_id: str, reply: Callable[[], byte
     return session.declare_queryable(k, on_query)
 
 
-def query_info(session: zenoh.Session, bearing_id: str, timeout: float = 1.0) -> dict[str, dict[str, Any]]:
-    """Every node's reply to ``twin/info/<bearing_id>``, by node name; bad replies are skipped."""
-    out = {}
-    replies = session.get(wire.key("info", bearing_id), target=zenoh.QueryTarget.ALL,
-                          consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
-    for r in replies:
-        if r.ok is None:
-            continue
-        try:
-            doc = wire.decode_info(r.ok.payload.to_bytes())
-        except TwinError as exc:
-            log.warning("ignoring bad info reply: %s", exc)
-            continue
-        out[doc["node"]] = doc
-    return out
-
-
-def query_all_info(session: zenoh.Session, selector: str = "twin/info/**",
-                   timeout: float = 1.0) -> dict[tuple[str, str], dict[str, Any]]:
-    """Every node's reply on ``selector`` (a fleet: all bearings), by (bearing id, node); bad replies are skipped."""
-    out = {}
+def _info_replies(session: zenoh.Session, selector: str, timeout: float) -> Iterator[dict[str, Any]]:
+    """The decoded twin/info replies to ``selector`` from every node; bad replies are logged and skipped."""
     replies = session.get(selector, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
                           timeout=timeout)
     for r in replies:
         if r.ok is None:
             continue
         try:
-            doc = wire.decode_info(r.ok.payload.to_bytes())
+            yield wire.decode_info(r.ok.payload.to_bytes())
         except TwinError as exc:
             log.warning("ignoring bad info reply: %s", exc)
-            continue
-        out[(doc["bearing_id"], doc["node"])] = doc
-    return out
+
+
+def query_info(session: zenoh.Session, bearing_id: str, timeout: float = 1.0) -> dict[str, dict[str, Any]]:
+    """Every node's reply to ``twin/info/<bearing_id>``, by node name; bad replies are skipped."""
+    return {doc["node"]: doc for doc in _info_replies(session, wire.key("info", bearing_id), timeout)}
+
+
+def query_all_info(session: zenoh.Session, selector: str = "twin/info/**",
+                   timeout: float = 1.0) -> dict[tuple[str, str], dict[str, Any]]:
+    """Every node's reply on ``selector`` (a fleet: all bearings), by (bearing id, node); bad replies are skipped."""
+    return {(doc["bearing_id"], doc["node"]): doc for doc in _info_replies(session, selector, timeout)}
 
 
 def stop_on_signals() -> threading.Event:
