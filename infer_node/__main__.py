@@ -8,19 +8,12 @@ import sys
 from collections.abc import Sequence
 
 from infer_node.node import InferNode, load_estimator
-from twin.errors import TwinError
 from twin.physics.sensors import DEFAULT_METHOD, METHODS
 from twin.service import defaults, fleet, node_cli, wire, zenoh_io
 
 FLEET_NAME = defaults.FLEET_NODE_ID
 
 
-def selector(text: str) -> str:
-    """argparse type: a ``twin/state/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
-    try:
-        return fleet.check_selector(text)
-    except TwinError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         if a.dest == "bearing_id":
             a.help = ("serve this one bearing (twin/state/<id>) with the configuration of --config/--rollers/"
                       "--clearance (default: a fleet, see --select)")
-    p.add_argument("--select", type=selector, default=None, metavar="KEYEXPR",
+    p.add_argument("--select", type=node_cli.state_selector, default=None, metavar="KEYEXPR",
                    help=f"fleet: the state streams to serve, a key expression such as {fleet.STATE_SELECTOR} "
                         f"(every bearing, the default without --bearing-id) or a shard twin/state/b1$* ($* matches "
                         "inside a chunk: b1, b10 ... b19)")

@@ -7,7 +7,6 @@ import sys
 from collections.abc import Sequence
 
 from twin.argtypes import nonneg_float, positive_float
-from twin.errors import TwinError
 from twin.service import defaults, node_cli, zenoh_io
 
 
@@ -34,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "band, else raw; default)")
     node_cli.add_receiver_args(p)
     g = p.add_argument_group("fleet")
-    g.add_argument("--select", type=selector, default=None, metavar="KEYEXPR",
+    g.add_argument("--select", type=node_cli.state_selector, default=None, metavar="KEYEXPR",
                    help="monitor every bearing this key expression covers, e.g. 'twin/state/**' or 'twin/state/b1$*', "
                         "each with the configuration its simulator states on twin/info/<id> and on its own keys "
                         "(default: the one bearing of --bearing-id)")
@@ -43,14 +42,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def selector(text: str) -> str:
-    """argparse type: a ``twin/state/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
-    from twin.service import fleet
-
-    try:
-        return fleet.check_selector(text)
-    except TwinError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def _run(args: argparse.Namespace) -> int:

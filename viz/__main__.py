@@ -9,8 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from twin.argtypes import nonneg_float, nonneg_int
-from twin.errors import TwinError
-from twin.service import defaults, fleet, node_cli, zenoh_io
+from twin.service import defaults, node_cli, zenoh_io
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -37,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     node_cli.add_receiver_args(p)
     node_cli.add_recorder_rate_args(p)
     g = p.add_argument_group("fleet")
-    g.add_argument("--select", type=selector, default=None, metavar="KEYEXPR",
+    g.add_argument("--select", type=node_cli.data_selector, default=None, metavar="KEYEXPR",
                    help="record every bearing this key expression covers, e.g. 'twin/*/**' (all) or 'twin/*/b1$*', "
                         "each with the configuration its simulator states on twin/info/<id>, under "
                         "bearings/<id>/ of one recording with a layout tab per bearing (default: the one bearing "
@@ -51,12 +50,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def selector(text: str) -> str:
-    """argparse type: a ``twin/*/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
-    try:
-        return fleet.check_selector(text, kind="*")
-    except TwinError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -224,3 +224,23 @@ def sensor_from_args(args: argparse.Namespace) -> SensorSpec:
     return SensorSpec(noise_pos=args.noise_pos, noise_acc=args.noise_acc, noise_force=args.noise_force,
                       seed=args.noise_seed, quant_pos=args.quant_pos, quant_acc=args.quant_acc,
                       quant_force=args.quant_force)
+
+
+def state_selector(text: str) -> str:
+    """argparse type: a ``twin/state/...`` key expression (:func:`twin.service.fleet.check_selector`)."""
+    from twin.service import fleet
+
+    try:
+        return fleet.check_selector(text)
+    except TwinError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def data_selector(text: str) -> str:
+    """argparse type: a ``twin/*/...`` key expression of every data kind (:func:`twin.service.fleet.check_selector`)."""
+    from twin.service import fleet
+
+    try:
+        return fleet.check_selector(text, kind="*")
+    except TwinError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
