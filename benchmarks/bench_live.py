@@ -28,10 +28,12 @@ import argparse
 import json
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import orjson
@@ -47,6 +49,10 @@ PROFILE_TOP = 8
 #: leaf frames that are waits, not work (sleeps, condition waits, and a Zenoh callback thread blocked in native code
 #: between samples), left out of --profile's tables
 WAITS = ("sleep", "wait", "Thread.run")
+#: bytes of each message this client keeps: its header (binary) or its scalar fields (JSON) fit
+HEADER_BYTES = 1024
+#: s between this client's CPU readings of the nodes
+POLL_S = 0.2
 
 
 def cpu_seconds(pid: int) -> float:
@@ -102,6 +108,18 @@ def top_functions(path: Path, seconds: float, top: int = PROFILE_TOP) -> list[tu
     return [(f, own[f] / norm, total[f] / norm) for f in best]
 
 
+def header(head: bytes) -> dict[str, Any]:
+    """The scalar fields (seq, t0, dt, n, sent, ...) of a message from its first :data:`HEADER_BYTES` bytes, binary or
+    JSON (its fields come before its arrays: the object up to the first array, closed); ValueError if neither."""
+    if wire.is_binary(head):
+        (size,) = struct.unpack_from("<I", head, len(wire.BINARY_MAGIC))
+        return orjson.loads(head[8:8 + size])
+    cut = head.find(b"[")
+    if cut < 0:
+        raise ValueError("no array within the header bytes")
+    return orjson.loads(head[:cut].rsplit(b",", 1)[0] + b"}")
+
+
 def client(endpoint: str) -> zenoh.Session:
     """A plain Zenoh client session on ``endpoint``, retrying until the router is up."""
     cfg = zenoh.Config()
@@ -139,59 +157,58 @@ def main() -> None:
            "--state-payload", args.state_payload]
     load_before = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    sent: dict[int, float] = {}
-    arrivals: list[tuple[int, float, float]] = []  # seq, wall time received, simulated end time
+    # the callbacks only stamp the arrival and keep the header: decoding every block here cost this client about
+    # half a core at 10 kHz, which the twin's own nodes then lacked (the latencies measured the benchmark)
+    state_seen: list[tuple[float, bytes]] = []  # (wall time received, header bytes) of each state block
+    loads_seen: list[tuple[float, bytes]] = []  # the same for roller_loads
     cpu0: dict[str, tuple[float, float]] = {}
     cpu1: dict[str, tuple[float, float]] = {}
     profiles: dict[str, subprocess.Popen] = {}
-    bad: list[str] = []  # payloads this client could not decode
     s = client(ep)
     try:
-        sub_state = s.declare_subscriber(wire.key("state", "b0"), zenoh.handlers.FifoChannel(100000))
-        sub_loads = s.declare_subscriber(wire.key("roller_loads", "b0"), zenoh.handlers.FifoChannel(100000))
+        subs = [s.declare_subscriber(wire.key(kind, "b0"), lambda smp, seen=seen: seen.append(
+                    (time.time(), smp.payload.to_bytes()[:HEADER_BYTES])))
+                for kind, seen in (("state", state_seen), ("roller_loads", loads_seen))]
         while proc.poll() is None:
-            got = False
-            while (smp := sub_state.try_recv()) is not None:
-                got = True
-                try:
-                    m = wire.decode(smp.payload.to_bytes(), kind="state")
-                except wire.WireError as exc:
-                    bad.append(f"state: {exc}")
-                    continue
-                sent[m.seq] = m.sent
-            while (smp := sub_loads.try_recv()) is not None:
-                now = time.time()
-                got = True
-                data = smp.payload.to_bytes()
-                try:
-                    if wire.is_binary(data):  # decoding a binary block is cheap
-                        m = wire.decode(data, kind="roller_loads")
-                        arrivals.append((m.seq, now, m.t0 + m.n * m.dt))
-                    else:
-                        doc = orjson.loads(data)  # the header is all we need
-                        arrivals.append((doc["seq"], now, doc["t0"] + doc["n"] * doc["dt"]))
-                except (wire.WireError, orjson.JSONDecodeError, KeyError) as exc:
-                    bad.append(f"roller_loads ({len(data)} bytes): {exc}")
-            if arrivals and not cpu0 and len(arrivals) * args.block / args.sample_rate > 2.0:
+            n_loads = len(loads_seen)
+            if n_loads and not cpu0 and n_loads * args.block / args.sample_rate > 2.0:
                 pids = node_pids(proc.pid)
                 cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
                 if args.profile is not None:
                     profiles = start_profiles(pids, args.profile, args.profile_seconds)
-            if cpu0 and not got:
+            if cpu0:
                 for k, p in node_pids(proc.pid).items():  # keep each node's last reading before it exits
                     try:
                         cpu1[k] = (time.monotonic(), cpu_seconds(p))
                     except (FileNotFoundError, ProcessLookupError):
                         pass
-            if not got:
-                time.sleep(0.001)
+            time.sleep(POLL_S)
     except BaseException:
         proc.terminate()  # never leave a twin running behind a failed benchmark
         raise
     finally:
+        for sub in subs:
+            sub.undeclare()
         s.close()
         for p in profiles.values():
             p.wait()
+    bad: list[str] = []  # payloads this client could not decode
+    sent: dict[int, float] = {}
+    state_lat: list[float] = []  # s from a state block's sent stamp to its arrival at this client (transport)
+    for now, head in state_seen:
+        try:
+            doc = header(head)
+            sent[doc["seq"]] = doc["sent"]
+            state_lat.append(now - doc["sent"])
+        except (ValueError, KeyError) as exc:
+            bad.append(f"state: {exc}")
+    arrivals: list[tuple[int, float, float]] = []  # seq, wall time received, simulated end time
+    for now, head in loads_seen:
+        try:
+            doc = header(head)
+            arrivals.append((doc["seq"], now, doc["t0"] + doc["n"] * doc["dt"]))
+        except (ValueError, KeyError) as exc:
+            bad.append(f"roller_loads: {exc}")
     out = proc.stdout.read() if proc.stdout else ""
     lat = np.array([w - sent[q] for q, w, _ in arrivals if q in sent]) * 1e3
     seqs = [q for q, _, _ in arrivals]
@@ -207,6 +224,10 @@ def main() -> None:
     print(f"payloads this client could not decode: {len(bad)}" + (f" (first: {bad[0]})" if bad else ""))
     print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
           f"max {lat.max():.1f} ms")
+    if state_lat:
+        sl = np.array(state_lat) * 1e3
+        print(f"latency state sent->this client (transport alone): p50 {np.percentile(sl, 50):.1f} ms, "
+              f"p99 {np.percentile(sl, 99):.1f} ms, max {sl.max():.1f} ms")
     marks = np.linspace(0, len(lag) - 1, 7).astype(int)
     print("lag behind real time (ms) at sim t = " + ", ".join(f"{t[i]:.0f} s: {lag[i] * 1e3:.1f}" for i in marks))
     print(f"lag trend: {slope:+.3f} ms per simulated second")

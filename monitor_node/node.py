@@ -18,6 +18,8 @@ from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import Rejects
 
 log = logging.getLogger("twin.monitor")
+#: s the node waits for the next sample before it looks at its stop flag again
+POLL_S = 0.1
 
 
 class MonitorNode:
@@ -110,9 +112,11 @@ class MonitorNode:
         """Monitor until ``stop`` is set; keeps running while peers or the router come and go."""
         bid = self.bearing_id
         keys = {kind: wire.key(kind, bid) for kind in STREAMS}
+        kind_of = {k: kind for kind, k in keys.items()}
         with NodeRuntime(self.session, "monitor", bid, self._info, subscribes=tuple(keys.values()),
-                         publishes=wire.MONITOR_KINDS, auth=self.auth, cache_blocks=self.cache_blocks) as rt:
-            inboxes = {kind: rt.inbox(k) for kind, k in keys.items()}
+                         publishes=wire.MONITOR_KINDS, auth=self.auth, cache_blocks=self.cache_blocks,
+                         merge_inboxes=True) as rt:
+            inbox = rt.inbox(keys["state"])  # merged: the next sample of any of the four streams
             pubs = {kind: rt.publisher(kind) for kind in wire.MONITOR_KINDS}
             s = self.settings
             log.info("monitoring %s: window %g s, health every %g s on %s, alerts on %s (s0 limit %g)",
@@ -120,18 +124,13 @@ class MonitorNode:
                      wire.key("alerts", bid), s.s0_limit)
             stats_tick = Ticker(self.stats_period)
             while not stop.is_set():
-                got = False
-                for kind, inbox in inboxes.items():
-                    sample = inbox.get(timeout=0)
-                    if sample is None:
-                        continue
-                    got = True
+                sample = inbox.get(timeout=POLL_S)
+                if sample is not None:
+                    kind = kind_of[str(sample.key_expr)]
                     for doc_kind, data in self.handle(kind, sample.payload.to_bytes(), attachment_of(sample)):
                         pubs[doc_kind].put(data)
                         with self._lock:
                             self.published[doc_kind] += 1
-                if not got:
-                    time.sleep(0.002)
                 if stats_tick.due():
                     st = self.stats()
                     log.info("paired %d blocks (unpaired %d), health %d, alerts %d, s0 %s, findings %s, life used "

@@ -29,6 +29,11 @@ from twin.service.node import NodeRuntime, Ticker
 log = logging.getLogger("twin.sim")
 #: s the publishers stay up after the last block: two of the advanced publishers' heartbeats
 LINGER_S = 2 * defaults.HEARTBEAT_S
+#: s the simulator sleeps after publishing a block before it integrates the next: Zenoh's transmit thread then gets a
+#: core to send the block. Without it Linux often wakes that thread on the core the integration then holds, and 1 in
+#: 7 blocks left 2 ms late (the next block's integration), with a second core idle (sim alone at 10 kHz, an outside
+#: client: sent -> received p90 2.1 ms; with the sleep p90 0.44 ms)
+TX_YIELD_S = 5e-4
 #: s between the simulator's looks for the liveliness tokens of ``SimSettings.wait_nodes``
 NODE_POLL = 0.05
 
@@ -195,10 +200,10 @@ class SimNode:
     def publish(self, block: Any, pub_state: zenoh.Publisher, pub_truth: zenoh.Publisher, t_start: float) -> None:
         """Publish an integrated block's state and truth with the next seq; ``t_start`` (monotonic s) is when the
         stream started (for the lag)."""
-        now = time.time()
         first = self.sim.sample - len(block.t)  # the block's first sample: the sensors' noise is keyed by it
         meas = measure(self.s.sensors, true_channels(self.cfg, block.ir_pos, block.or_pos, block.ir_force,
                                                      block.or_force, block.f_ext), start=first)
+        now = time.time()  # sent: the readings are taken, the block goes out now
         state = wire.state_message(self.s.bearing_id, self.seq, self.cfg, block, meas, sent=now, stream=self.stream)
         binary, enc = self.s.payload == "binary", self._encoding
         pub_state.put(wire.encode(state, binary=binary), encoding=enc)
@@ -234,6 +239,8 @@ class SimNode:
                     if wait > 0 and stop.wait(wait):
                         break
                 self.publish(block, pub_state, pub_truth, t_start)
+                if self.s.speed > 0 and stop.wait(TX_YIELD_S):
+                    break
                 if stats_tick.due():
                     st = self.stats()
                     log.info("published %d blocks, sim time %.3f s, %.0f rpm, lag %.1f ms",
@@ -305,6 +312,8 @@ class FleetSim:
                         break
                 for m, block, (ps, pt) in zip(self.nodes, blocks, pubs, strict=True):
                     m.publish(block, ps, pt, t_start)
+                if first.s.speed > 0 and stop.wait(TX_YIELD_S):
+                    break
                 if stats_tick.due():
                     st = first.stats()
                     log.info("published %d blocks of %d bearings, sim time %.3f s, lag %.1f ms", st["blocks"],

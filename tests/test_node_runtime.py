@@ -156,3 +156,21 @@ def test_ticker_fires_once_per_period():
     t = Ticker(10.0, start=time.monotonic() - 25.0)  # 2.5 periods ago
     assert t.due() and t.due() and not t.due()
     assert t.next > time.monotonic()
+
+
+def test_merged_inboxes_wait_on_every_subscription_at_once():
+    """merge_inboxes: one get() returns the next sample of any subscription, each with its key, each key's in order."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    keys = [wire.key(k, "b0") for k in ("state", "truth", "roller_loads")]
+    with router(port), session(ep) as s_node, session(ep) as s_peer:
+        with NodeRuntime(s_node, "monitor", "b0", lambda: b"{}", subscribes=keys, merge_inboxes=True) as rt:
+            pubs = [zenoh_io.reliable_publisher(s_peer, k) for k in keys]
+            assert wait_for(lambda: all(p.matching_status.matching for p in pubs), timeout=10)
+            for i in range(9):
+                pubs[i % 3].put(str(i).encode())
+            inbox = rt.inbox(keys[0])
+            got = [(str(smp.key_expr), smp.payload.to_bytes()) for smp in (inbox.get(timeout=10) for _ in range(9))]
+            for j, k in enumerate(keys):
+                assert [p for key, p in got if key == k] == [str(i).encode() for i in range(j, 9, 3)]
+            assert rt.inbox(keys[2]).get(timeout=0.2) is None  # all of them were taken from the one queue

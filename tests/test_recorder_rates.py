@@ -86,3 +86,17 @@ def test_rate_flags(capsys):
         assert info.value.code == 2
     with pytest.raises(ValueError, match="series_rate"):
         Recorder(CFG10K, "b0", None, spawn=False, viewer="rerun+http://127.0.0.1:1/proxy", series_rate=-1.0)
+
+
+def test_row_nanmedian_equals_numpys_nanmedian():
+    """The recorder's per-sample median over the loaded rollers: np.nanmedian's result for any count of numbers."""
+    from viz.recorder import row_nanmedian
+
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(500, 15))
+    x[rng.random(x.shape) < 0.6] = np.nan
+    x[np.arange(500), rng.integers(0, 15, 500)] = rng.normal(size=500)  # every row has a number
+    x[0] = np.nan
+    x[0, 3] = 2.5  # one number: itself
+    assert row_nanmedian(x)[0] == 2.5
+    np.testing.assert_array_equal(row_nanmedian(x), np.nanmedian(x, axis=1))

@@ -661,7 +661,7 @@ class Recorder:
         rows = loaded.any(axis=1)
         if rows.any():
             masked = np.where(loaded, err, np.nan)[rows]
-            med = np.nanmedian(masked, axis=1)
+            med = row_nanmedian(masked)
             self._series("error/median_loaded_pct", t[rows], med)
             self._series("error/max_loaded_pct", t[rows], np.nanmax(masked, axis=1))
             self.last_error_pct = float(med[-1])
@@ -771,5 +771,15 @@ def _median_loaded_error(qt: np.ndarray, qp: np.ndarray) -> np.ndarray:
     err = np.where(loaded, np.abs(qp - qt) / np.where(loaded, qt, 1.0) * 100.0, np.nan)
     out = np.full(len(qt), np.nan)
     rows = loaded.any(axis=1)
-    out[rows] = np.nanmedian(err[rows], axis=1)
+    out[rows] = row_nanmedian(err[rows])
     return out
+
+
+def row_nanmedian(x: np.ndarray) -> np.ndarray:
+    """np.nanmedian(x, axis=1) of a 2-D array whose every row has a number, without np.nanmedian's masked-array path
+    for short rows (a tenth of the recorder's CPU at 10 kHz): sorted rows put NaN last, the middle of the numbers
+    is read off."""
+    srt = np.sort(x, axis=1)
+    k = np.count_nonzero(~np.isnan(x), axis=1)
+    rows = np.arange(len(x))
+    return 0.5 * (srt[rows, (k - 1) // 2] + srt[rows, k // 2])

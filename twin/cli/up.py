@@ -43,6 +43,7 @@ from twin.service.node_cli import (
     add_recorder_rate_args,
     add_simulator_args,
     bearing_id,
+    nice_value,
 )
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
@@ -119,6 +120,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="authenticated deployment: per-run Zenoh user/password for each node and for outside readers "
                         "(twin up prints the reader's configuration file), and an access control list on the router "
                         "(each node may put only its own keys; readers may only subscribe and query)")
+    p.add_argument("--background-nice", type=nice_value, default=defaults.BACKGROUND_NICE, metavar="N",
+                   help=f"nice value of the recorder and the monitor (default {defaults.BACKGROUND_NICE}; 0: the "
+                        "same priority as the simulator and the inference node): on a busy machine they then yield "
+                        "the CPU to the latency path and catch up after")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     add_payload_arg(p, what="the predictions (roller_loads, ring_forces)")  # passed on to the inference node
@@ -161,6 +166,11 @@ def _fleet_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str
             "--cache-blocks", str(cache_blocks(args)),
             *(["--zenoh-config", str(args.zenoh_config)] if args.zenoh_config else []),
             *forwarded(args, args.bearing_actions), *extra]
+
+
+def background(args: argparse.Namespace) -> list[str]:
+    """The recorder's and the monitor's priority flag (they yield the CPU to the latency path)."""
+    return ["--nice", str(args.background_nice)] if args.background_nice else []
 
 
 def sim_args(args: argparse.Namespace) -> list[str]:
@@ -518,8 +528,8 @@ def _start_fleet(twin: Twin, args: argparse.Namespace, ep: str, stop: Any, rate:
     viz_extra = ["--record", str(args.record), "--select", "twin/*/**", *(["--spawn"] if args.viewer else []),
                  *(["--per-bearing-files"] if args.per_bearing_files else []), *rate,
                  *forwarded(args, args.recorder_actions)]
-    twin.spawn("viz", _fleet_cmd("viz", args, ep, *viz_extra))
-    twin.spawn("monitor", _fleet_cmd("monitor_node", args, ep, "--select", everything, *rate))
+    twin.spawn("viz", _fleet_cmd("viz", args, ep, *viz_extra, *background(args)))
+    twin.spawn("monitor", _fleet_cmd("monitor_node", args, ep, "--select", everything, *rate, *background(args)))
     twin.wait_ready({"infer", "viz", "monitor"}, stop)
     fleet_flags = ["--bearings", str(args.bearings), "--threads", str(args.sim_threads),
                    *(["--dented"] if args.dented else [])]
@@ -565,8 +575,8 @@ def run(args: argparse.Namespace) -> int:
                                           *rate))
             viz_extra = ["--record", str(args.record), "--segment", repr(float(args.segment)), "--first-segment", "0",
                          *(["--spawn"] if args.viewer else []), *rate, *forwarded(args, args.recorder_actions)]
-            twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra))
-            twin.spawn("monitor", _node_cmd("monitor_node", args, ep, *rate))
+            twin.spawn("viz", _node_cmd("viz", args, ep, *viz_extra, *background(args)))
+            twin.spawn("monitor", _node_cmd("monitor_node", args, ep, *rate, *background(args)))
             # the simulator starts with the others (its imports and kernel load overlap theirs) and waits for their
             # liveliness tokens before its first block
             wait = [] if args.wait_subscribers != defaults.WAIT_SUBSCRIBERS else ["--wait-subscribers",

@@ -15,6 +15,7 @@ go before its streams), also when the body raises.
 
 from __future__ import annotations
 
+import queue
 import time
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
@@ -25,6 +26,9 @@ import zenoh
 from twin.errors import TwinError
 from twin.service import defaults, wire, zenoh_io
 from twin.service.auth import Authenticator
+
+#: samples a runtime's merged inboxes hold (each inbox alone holds zenoh_io.Inbox's default)
+MERGED_CAPACITY = 16384
 
 
 class SignedPublisher:
@@ -54,11 +58,13 @@ class NodeRuntime:
 
     def __init__(self, session: zenoh.Session, node: str, bearing_id: str, info: Callable[[], bytes], *,
                  publishes: Iterable[str] = (), subscribes: Iterable[str] = (), auth: Authenticator | None = None,
-                 cache_blocks: int = defaults.CACHE_BLOCKS, advanced: bool = True):
+                 cache_blocks: int = defaults.CACHE_BLOCKS, advanced: bool = True, merge_inboxes: bool = False):
         self.session, self.node, self.bearing_id = session, node, bearing_id
         #: samples each publisher caches; ``advanced``: zenoh.ext publishers (cache) and subscribers (history,
         #: recovery, miss detection), else plain ones
         self.cache_blocks, self.advanced = int(cache_blocks), advanced
+        #: ``merge_inboxes``: the subscriptions share one queue, so any inbox's get() waits on all of them at once
+        self._merged: queue.Queue[zenoh.Sample] | None = queue.Queue(maxsize=MERGED_CAPACITY) if merge_inboxes else None
         self.auth = auth or Authenticator()
         self.liveliness_key = wire.liveliness_key(node, bearing_id)  # checks node and id before any declaration
         self._info = info
@@ -79,7 +85,8 @@ class NodeRuntime:
             stack.callback(self._inboxes.clear)  # registered first, so they run last: no lookups once closed
             stack.callback(self._publishers.clear)
             for key_expr in self._subscribes:
-                inbox = zenoh_io.Inbox(self.session, key_expr, history=self.cache_blocks if self.advanced else None)
+                inbox = zenoh_io.Inbox(self.session, key_expr, history=self.cache_blocks if self.advanced else None,
+                                       into=self._merged)
                 stack.callback(inbox.close)
                 self._inboxes[key_expr] = inbox
             for kind in self._publishes:

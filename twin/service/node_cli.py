@@ -36,7 +36,7 @@ from twin.physics.sensors import (
     DEFAULT_NOISE_SEED,
     SensorSpec,
 )
-from twin.service import auth, defaults, wire, zenoh_io
+from twin.service import auth, defaults, priority, wire, zenoh_io
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 #: the environment variable ``twin up`` names itself in (its PID): a node whose parent is no longer that process
@@ -89,9 +89,24 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
                    help=f"messages each publisher keeps for subscribers that recover them after a restart, and the "
                         f"most a subscription fetches on start (default {defaults.CACHE_BLOCKS}: "
                         f"{defaults.CACHE_S:g} s of the default stream)")
+    p.add_argument("--nice", type=nice_value, default=0, metavar="N",
+                   help=f"lower the node's CPU priority to nice value N ({priority.NICE_MIN}..{priority.NICE_MAX}; "
+                        f"default 0: unchanged): on a busy machine it then yields to the latency path (twin up "
+                        f"gives the recorder and the monitor {defaults.BACKGROUND_NICE})")
     zenoh_io.add_zenoh_args(p)
     add_bearing_args(p)
     return p
+
+
+def nice_value(text: str) -> int:
+    """argparse type: a nice value a process may lower itself to."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not priority.NICE_MIN <= n <= priority.NICE_MAX:
+        raise argparse.ArgumentTypeError(f"{n} is outside {priority.NICE_MIN}..{priority.NICE_MAX}")
+    return n
 
 
 def node_auth(args: argparse.Namespace, prog: str) -> auth.Authenticator:
@@ -189,6 +204,8 @@ def run_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argpars
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {prog} %(levelname)s %(message)s")
+    if getattr(args, "nice", 0):
+        priority.lower(args.nice)  # before any thread starts: the node's threads inherit it
     watch_parent()
     try:
         return int(body(args) or 0)

@@ -165,13 +165,15 @@ class Inbox:
     instead of dropping samples. With ``history`` it is a zenoh.ext.AdvancedSubscriber: on start it
     fetches what the (advanced) publishers still cache, up to ``history`` samples per key (what a restarted node
     missed), and recovers samples lost in between from their caches (heartbeats and sequence numbers); samples
-    lost for good are counted in :attr:`missed`.
+    lost for good are counted in :attr:`missed`. Inboxes given one ``into`` queue share it: a node that reads several
+    keys waits on all of them at once (``get`` returns the next sample of any; its ``key_expr`` says which).
     """
 
-    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, history: int | None = None):
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, history: int | None = None,
+                 into: queue.Queue[zenoh.Sample] | None = None):
         self.missed = 0
         self._miss: Any = None
-        self._queue: queue.Queue[zenoh.Sample] = queue.Queue(maxsize=capacity)
+        self._queue: queue.Queue[zenoh.Sample] = queue.Queue(maxsize=capacity) if into is None else into
         self._closed = False
         if history is None:
             self._sub = session.declare_subscriber(key_expr, self._put)
