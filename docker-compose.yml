@@ -1,7 +1,8 @@
-# The live bearing twin: a Zenoh router (official image) and one service per node.
-#   python -m twin.service.auth --env-file secrets/twin.env   # once: the stream key the nodes sign with
+# The live bearing twin: a Zenoh router (official image) and one service per node, authenticated by default.
+#   .venv/bin/python -m twin.service.secure compose secrets   # once: users, ACL, TLS certificates, the stream key
 #   docker compose up --build        # recordings appear in ./recordings/
-# Outside clients connect to tcp/127.0.0.1:7447 and subscribe to twin/roller_loads/**, twin/health/**, twin/alerts/**.
+# Outside clients on this host connect with the configuration secrets/zenoh-reader.json5 (tls/127.0.0.1:7447, its
+# user and password, the CA) and subscribe to twin/roller_loads/**, twin/health/**, twin/alerts/**.
 name: bearing-twin
 
 x-node: &node
@@ -11,7 +12,7 @@ x-node: &node
   init: true
   stop_signal: SIGTERM
   stop_grace_period: 30s
-  # the run's stream key (TWIN_KEY=<hex>, a 0600 file made by `python -m twin.service.auth --env-file ...`): every
+  # the deployment's stream key (TWIN_KEY=<hex>, a 0600 file made by `python -m twin.service.secure compose`): every
   # node signs what it publishes and rejects what is not signed with it (unauthenticated)
   env_file: ./secrets/twin.env
 
@@ -19,7 +20,10 @@ services:
   zenoh:
     # zenohd, same release as the eclipse-zenoh Python package the nodes use
     image: eclipse/zenoh:1.10.2
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    # TLS on 7447, the users of zenoh-users.txt, an access control list that denies by default (each role may put
+    # only its own keys), the REST interface on the container's own loopback only (its healthcheck's)
+    command: ["-c", "/run/secrets/zenoh-router.json5"]
+    secrets: [zenoh-router.json5, zenoh-users.txt, server.pem, server.key]
     ports:
       - "127.0.0.1:7447:7447"  # this host only; write another address here to serve other machines
     restart: unless-stopped
@@ -33,12 +37,14 @@ services:
 
   infer:
     <<: *node
-    command: ["twin-infer", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--model", "default"]
+    secrets: [ca.pem, zenoh-infer.json5]  # its user, password and the CA
+    command: ["twin-infer", "--mode", "client", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--bearing-id",
+              "b0", "--model", "default"]
     depends_on:
       zenoh:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "infer",
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--node", "infer",
              "--bearing-id", "b0"]
       interval: 10s
       timeout: 8s
@@ -47,7 +53,9 @@ services:
 
   viz:
     <<: *node
-    command: ["twin-viz", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0",
+    secrets: [ca.pem, zenoh-viz.json5]  # its user, password and the CA
+    cpu_shares: 128  # a recorder or monitor yields the CPU to the latency path (twin up: nice 19)
+    command: ["twin-viz", "--mode", "client", "--zenoh-config", "/run/secrets/zenoh-viz.json5", "--bearing-id", "b0",
               "--record", "/recordings/twin-{start}.rrd"]
     volumes:
       - ./recordings:/recordings
@@ -55,7 +63,7 @@ services:
       zenoh:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "viz",
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-viz.json5", "--node", "viz",
              "--bearing-id", "b0"]
       interval: 10s
       timeout: 8s
@@ -64,14 +72,17 @@ services:
 
   monitor:
     <<: *node
+    secrets: [ca.pem, zenoh-monitor.json5]  # its user, password and the CA
+    cpu_shares: 128  # a recorder or monitor yields the CPU to the latency path (twin up: nice 19)
     # condition monitoring: health on twin/health/b0 once a second, alerts on twin/alerts/b0
-    command: ["twin-monitor", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--window", "3",
+    command: ["twin-monitor", "--mode", "client", "--zenoh-config", "/run/secrets/zenoh-monitor.json5",
+              "--bearing-id", "b0", "--window", "3",
               "--period", "1", "--s0-limit", "2"]
     depends_on:
       zenoh:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "monitor",
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-monitor.json5", "--node", "monitor",
              "--bearing-id", "b0"]
       interval: 10s
       timeout: 8s
@@ -80,7 +91,9 @@ services:
 
   sim:
     <<: *node
-    command: ["twin-sim", "--mode", "client", "--connect", "tcp/zenoh:7447", "--bearing-id", "b0", "--profile", "paper",
+    secrets: [ca.pem, zenoh-sim.json5]  # its user, password and the CA
+    command: ["twin-sim", "--mode", "client", "--zenoh-config", "/run/secrets/zenoh-sim.json5", "--bearing-id", "b0",
+              "--profile", "paper",
               "--load", "13000", "--speed-rpm", "3000", "--speed", "1"]
     depends_on:
       # start streaming only when the estimator, the monitor and the recorder listen, so no block is lost
@@ -91,7 +104,7 @@ services:
       viz:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "sim",
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-sim.json5", "--node", "sim",
              "--bearing-id", "b0"]
       interval: 10s
       timeout: 8s
@@ -105,14 +118,17 @@ services:
   # at its host's router; see the README's "A fleet of bearings".
   infer-l1:
     <<: *node
+    secrets: [ca.pem, zenoh-infer.json5]  # its user, password and the CA
     profiles: ["fleet"]
-    command: ["twin-infer", "--connect", "tcp/zenoh:7447", "--select", "twin/state/l1-$$*", "--name", "infer-l1",
+    command: ["twin-infer", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--select", "twin/state/l1-$$*",
+              "--name", "infer-l1",
               "--model", "default"]
     depends_on:
       zenoh:
         condition: service_healthy
     healthcheck: &fleet-infer-health
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "infer", "--bearing-id", "infer-l1"]
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--node", "infer",
+             "--bearing-id", "infer-l1"]
       interval: 10s
       timeout: 8s
       retries: 6
@@ -120,20 +136,26 @@ services:
 
   infer-l2:
     <<: *node
+    secrets: [ca.pem, zenoh-infer.json5]  # its user, password and the CA
     profiles: ["fleet"]
-    command: ["twin-infer", "--connect", "tcp/zenoh:7447", "--select", "twin/state/l2-$$*", "--name", "infer-l2",
+    command: ["twin-infer", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--select", "twin/state/l2-$$*",
+              "--name", "infer-l2",
               "--model", "default"]
     depends_on:
       zenoh:
         condition: service_healthy
     healthcheck:
       <<: *fleet-infer-health
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "infer", "--bearing-id", "infer-l2"]
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--node", "infer",
+             "--bearing-id", "infer-l2"]
 
   viz-fleet:
     <<: *node
+    secrets: [ca.pem, zenoh-viz.json5]  # its user, password and the CA
+    cpu_shares: 128  # a recorder or monitor yields the CPU to the latency path (twin up: nice 19)
     profiles: ["fleet"]
-    command: ["twin-viz", "--connect", "tcp/zenoh:7447", "--select", "twin/*/l$$*", "--name", "viz-fleet",
+    command: ["twin-viz", "--zenoh-config", "/run/secrets/zenoh-viz.json5", "--select", "twin/*/l$$*", "--name",
+              "viz-fleet",
               "--record", "/recordings/fleet-{start}.rrd"]
     volumes:
       - ./recordings:/recordings
@@ -141,7 +163,8 @@ services:
       zenoh:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "viz", "--bearing-id", "viz-fleet"]
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-viz.json5", "--node", "viz", "--bearing-id",
+             "viz-fleet"]
       interval: 10s
       timeout: 8s
       retries: 6
@@ -149,14 +172,18 @@ services:
 
   monitor-fleet:
     <<: *node
+    secrets: [ca.pem, zenoh-monitor.json5]  # its user, password and the CA
+    cpu_shares: 128  # a recorder or monitor yields the CPU to the latency path (twin up: nice 19)
     profiles: ["fleet"]
-    command: ["twin-monitor", "--connect", "tcp/zenoh:7447", "--select", "twin/state/l$$*", "--name",
+    command: ["twin-monitor", "--zenoh-config", "/run/secrets/zenoh-monitor.json5", "--select", "twin/state/l$$*",
+              "--name",
               "monitor-fleet"]
     depends_on:
       zenoh:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "twin-health", "--connect", "tcp/zenoh:7447", "--node", "monitor", "--bearing-id",
+      test: ["CMD", "twin-health", "--zenoh-config", "/run/secrets/zenoh-monitor.json5", "--node", "monitor",
+             "--bearing-id",
              "monitor-fleet"]
       interval: 10s
       timeout: 8s
@@ -165,8 +192,10 @@ services:
 
   sim-l1:
     <<: *node
+    secrets: [ca.pem, zenoh-sim.json5]  # its user, password and the CA
     profiles: ["fleet"]
-    command: ["twin-sim", "--connect", "tcp/zenoh:7447", "--bearings", "10", "--prefix", "l1-", "--load", "13000",
+    command: ["twin-sim", "--zenoh-config", "/run/secrets/zenoh-sim.json5", "--bearings", "10", "--prefix", "l1-",
+              "--load", "13000",
               "--speed-rpm", "3000", "--speed", "1"]
     depends_on: &fleet-listeners
       # stream only once every shard, the monitor and the recorder listen
@@ -181,7 +210,32 @@ services:
 
   sim-l2:
     <<: *node
+    secrets: [ca.pem, zenoh-sim.json5]  # its user, password and the CA
     profiles: ["fleet"]
-    command: ["twin-sim", "--connect", "tcp/zenoh:7447", "--bearings", "10", "--prefix", "l2-", "--load", "13000",
+    command: ["twin-sim", "--zenoh-config", "/run/secrets/zenoh-sim.json5", "--bearings", "10", "--prefix", "l2-",
+              "--load", "13000",
               "--speed-rpm", "3000", "--speed", "1", "--dented"]
     depends_on: *fleet-listeners
+
+# the files of `python -m twin.service.secure compose secrets` (0644 in the 0700 directory secrets/: other users of
+# the host cannot reach them, the containers' users can read them); each service mounts only what it needs, at
+# /run/secrets/<name>
+secrets:
+  zenoh-router.json5:
+    file: ./secrets/zenoh-router.json5
+  zenoh-users.txt:
+    file: ./secrets/zenoh-users.txt
+  server.pem:
+    file: ./secrets/server.pem
+  server.key:
+    file: ./secrets/server.key
+  ca.pem:
+    file: ./secrets/ca.pem
+  zenoh-sim.json5:
+    file: ./secrets/zenoh-sim.json5
+  zenoh-infer.json5:
+    file: ./secrets/zenoh-infer.json5
+  zenoh-monitor.json5:
+    file: ./secrets/zenoh-monitor.json5
+  zenoh-viz.json5:
+    file: ./secrets/zenoh-viz.json5

@@ -108,6 +108,11 @@ def top_functions(path: Path, seconds: float, top: int = PROFILE_TOP) -> list[tu
     return [(f, own[f] / norm, total[f] / norm) for f in best]
 
 
+def recording_files(rrd: Path) -> list[Path]:
+    """The recording's segments: ``rrd`` and ``<stem>-NNN.rrd`` beside it."""
+    return [f for f in [rrd, *sorted(rrd.parent.glob(f"{rrd.stem}-[0-9][0-9][0-9].rrd"))] if f.exists()]
+
+
 def header(head: bytes) -> dict[str, Any]:
     """The scalar fields (seq, t0, dt, n, sent, ...) of a message from its first :data:`HEADER_BYTES` bytes, binary or
     JSON (its fields come before its arrays: the object up to the first array, closed); ValueError if neither."""
@@ -155,6 +160,8 @@ def main() -> None:
            "--sample-rate", str(args.sample_rate), "--block", str(args.block), "--speed-rpm", str(args.speed_rpm),
            "--record", args.record, "--summary-period", "5", "--payload", args.payload,
            "--state-payload", args.state_payload]
+    for f in recording_files(Path(args.record)):
+        f.unlink()  # an earlier run's segments would count as this one's
     load_before = os.getloadavg()[0]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     # the callbacks only stamp the arrival and keep the header: decoding every block here cost this client about
@@ -234,10 +241,11 @@ def main() -> None:
     if cpu0 and cpu1:
         print("CPU (share of one core): " + ", ".join(
             f"{k} {(cpu1[k][1] - cpu0[k][1]) / (cpu1[k][0] - cpu0[k][0]) * 100:.0f} %" for k in cpu0 if k in cpu1))
-    rrd = Path(args.record)
-    if rrd.exists() and len(t):
-        print(f"recording: {rrd.stat().st_size / 1e6:.1f} MB for {t[-1]:.1f} s of stream: "
-              f"{rrd.stat().st_size / 1e6 / t[-1]:.2f} MB per stream second")
+    files = recording_files(Path(args.record))
+    if files and len(t):
+        size = sum(f.stat().st_size for f in files) / 1e6
+        print(f"recording: {size:.1f} MB in {len(files)} segment(s) for {t[-1]:.1f} s of stream: "
+              f"{size / t[-1]:.2f} MB per stream second")
     print(f"load average (1 min): {load_before:.2f} before, {load_after:.2f} after ({os.cpu_count()} cores)")
     print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
     for k in profiles:

@@ -40,13 +40,15 @@ def test_node_services(name):
     svc = COMPOSE["services"][name]
     assert svc["build"] == "." and svc["restart"] == "unless-stopped"
     parse(svc["command"])
-    assert svc["command"][svc["command"].index("--connect") + 1] == "tcp/zenoh:7447"
+    # its user and password, the router's address and the CA (test_secure.py checks the file it names)
+    assert svc["command"][svc["command"].index("--zenoh-config") + 1] == f"/run/secrets/zenoh-{name}.json5"
+    assert "--connect" not in svc["command"]  # the configuration's tls/zenoh:7447, which a --connect would replace
     assert svc["depends_on"]["zenoh" if name != "sim" else "infer"]["condition"] == "service_healthy"
     test = svc["healthcheck"]["test"]
     assert test[0] == "CMD"
     parse(test[1:])
     assert test[test.index("--node") + 1] == name
-    assert svc["env_file"] == "./secrets/twin.env"  # the stream key (TWIN_KEY), made by python -m twin.service.auth
+    assert svc["env_file"] == "./secrets/twin.env"  # the stream key (TWIN_KEY), made by twin.service.secure compose
     assert svc["command"][svc["command"].index("--mode") + 1] == "client"  # through the router, listening nowhere
 
 
@@ -73,7 +75,7 @@ def test_monitor_runs_with_the_defaults_of_twin_up():
 
     cmd = COMPOSE["services"]["monitor"]["command"]
     assert cmd[0] == "twin-monitor"
-    assert vars(monitor_main.build_parser().parse_args(cmd[1:])) | {"connect": [], "mode": None} == \
+    assert vars(monitor_main.build_parser().parse_args(cmd[1:])) | {"zenoh_config": None, "mode": None} == \
         vars(monitor_main.build_parser().parse_args(["--bearing-id", "b0"]))
 
 
@@ -82,7 +84,7 @@ def test_router_is_the_official_zenoh_image_of_our_zenoh_release():
     image, tag = z["image"].split(":")
     assert image == "eclipse/zenoh"
     assert tag == importlib.metadata.version("eclipse-zenoh")
-    assert "tcp/0.0.0.0:7447" in z["command"] and "127.0.0.1:7447:7447" in z["ports"]
+    assert z["command"] == ["-c", "/run/secrets/zenoh-router.json5"] and z["ports"] == ["127.0.0.1:7447:7447"]
     assert z["healthcheck"]["test"][0] == "CMD" and z["restart"] == "unless-stopped"
 
 
@@ -139,3 +141,11 @@ def test_fleet_profile_shards_cover_every_bearing_exactly_once():
         cmd, test = _unescaped(services[s]["command"]), services[s]["healthcheck"]["test"]
         parse(test[1:])
         assert test[test.index("--bearing-id") + 1] == cmd[cmd.index("--name") + 1]
+
+
+def test_background_nodes_get_a_smaller_cpu_share():
+    """The recorders and the monitors yield the CPU to the latency path, as twin up's nice 19 makes them."""
+    services = COMPOSE["services"]
+    for name, svc in services.items():
+        expected = 128 if name.split("-")[0] in ("viz", "monitor") else None
+        assert svc.get("cpu_shares") == expected, name

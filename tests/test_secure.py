@@ -162,3 +162,136 @@ def test_twin_up_secure_restarted_node_recovers_from_the_caches(tmp_path):
     assert proc.returncode == 0, out + err
     n = round(KILL_DURATION * RATE / BLOCK)
     assert f"published {n}," in out and "lost 0," in out and "restarts: infer 1" in out, out
+
+
+def test_a_base_configuration_is_kept_under_the_secure_settings(tmp_path):
+    """twin up --secure --zenoh-config FILE: FILE's settings stay, credentials, ACL and TLS are written over them;
+    a file that sets authentication or access control itself is refused in one line."""
+    base = tmp_path / "base.json5"
+    base.write_text('{ // a site setting\n transport: { link: { tx: { lease: 12000 } } }, }\n')
+    (tmp_path / "d").mkdir()
+    d = secure.write_deployment(tmp_path / "d", "127.0.0.1", free_port(), base=base)
+    for path in (d.router, *d.clients.values()):
+        cfg = zenoh.Config.from_file(str(path))
+        assert cfg.get_json("transport/link/tx/lease") == "12000", path
+    assert zenoh.Config.from_file(str(d.router)).get_json("access_control/default_permission") == '"deny"'
+    assert zenoh.Config.from_file(str(d.clients["infer"])).get_json("transport/auth/usrpwd/user") == '"infer"'
+    with zenoh.open(zenoh.Config.from_file(str(d.router))), zenoh.open(zenoh.Config.from_file(str(d.clients["sim"]))):
+        pass  # the merged files open: router and an authenticated client
+    for text, what in (('{ transport: { auth: { usrpwd: { user: "me", password: "x" } } } }', "sets transport.auth"),
+                       ('{ access_control: { enabled: true } }', "enables access_control")):
+        base.write_text(text)
+        with pytest.raises(TwinError, match=what):
+            secure.load_base(base)
+    base.write_text("{ not json5")
+    with pytest.raises(TwinError, match="invalid Zenoh configuration"):
+        secure.load_base(base)
+
+
+def test_own_certificates_replace_the_generated_ones(tmp_path):
+    if not shutil.which("openssl"):
+        pytest.skip("openssl makes the test's certificates")
+    own = tmp_path / "own"
+    own.mkdir()
+    ca, cert, key = secure.make_certificates(own, "127.0.0.1")
+    (tmp_path / "d").mkdir()
+    d = secure.write_deployment(tmp_path / "d", "127.0.0.1", free_port(), tls_files=secure.TlsFiles(cert, key, ca))
+    assert d.endpoint.startswith("tls/") and d.ca.read_bytes() == ca.read_bytes()
+    got: list[bytes] = []
+    with (zenoh.open(zenoh.Config.from_file(str(d.router))),
+          zenoh.open(zenoh.Config.from_file(str(d.clients["reader"]))) as reader,
+          zenoh.open(zenoh.Config.from_file(str(d.clients["infer"]))) as infer):
+        reader.declare_subscriber("twin/roller_loads/b0", lambda s: got.append(s.payload.to_bytes()))
+        assert wait_for(lambda: (infer.put("twin/roller_loads/b0", b"ok"), bool(got))[1], timeout=10, step=0.2)
+    bad = tmp_path / "bad.pem"
+    bad.write_text("not a certificate")
+    (tmp_path / "e").mkdir()
+    with pytest.raises(TwinError, match="is not a PEM file"):
+        secure.write_deployment(tmp_path / "e", "127.0.0.1", 7447, tls_files=secure.TlsFiles(bad, key, ca))
+
+
+def test_compose_deployment_files_match_the_compose_file(tmp_path):
+    """python -m twin.service.secure compose: the files the compose file mounts, private on the host, each node's
+    configuration with its own user connecting over TLS to the router's service name."""
+    import yaml
+
+    if not shutil.which("openssl"):
+        pytest.skip("the compose deployment's certificates are made with openssl")
+    root = Path(__file__).resolve().parents[1]
+    compose = yaml.safe_load((root / "docker-compose.yml").read_text())
+    out = tmp_path / "secrets"
+    d = secure.write_compose(out)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o700
+    assert {n: v["file"] for n, v in compose["secrets"].items()} == {n: f"./secrets/{n}" for n in
+                                                                      secure.compose_files()}
+    for name in secure.compose_files():
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o644, name  # the containers' users read them
+    for name in ("twin.env", "zenoh-reader.json5"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o600, name  # read on the host only
+    assert re.fullmatch(r"TWIN_KEY=[0-9a-f]{64}\n", (out / "twin.env").read_text())
+    router = zenoh.Config.from_file(str(out / "zenoh-router.json5"))
+    assert router.get_json("listen/endpoints") == '["tls/0.0.0.0:7447"]'
+    assert router.get_json("transport/auth/usrpwd/dictionary_file") == '"/run/secrets/zenoh-users.txt"'
+    assert router.get_json("plugins/rest/http_port") == '"127.0.0.1:8000"'  # never on the compose network
+    assert compose["services"]["zenoh"]["command"] == ["-c", "/run/secrets/zenoh-router.json5"]
+    assert set(compose["services"]["zenoh"]["secrets"]) == {"zenoh-router.json5", "zenoh-users.txt", "server.pem",
+                                                            "server.key"}
+    for name, svc in compose["services"].items():
+        if name == "zenoh":
+            continue
+        role = name.split("-")[0]
+        path = svc["command"][svc["command"].index("--zenoh-config") + 1]
+        assert path == f"/run/secrets/zenoh-{role}.json5" and set(svc["secrets"]) == {"ca.pem", f"zenoh-{role}.json5"}
+        test = svc["healthcheck"]["test"] if "healthcheck" in svc else None
+        if test is not None:
+            assert test[test.index("--zenoh-config") + 1] == path  # the healthcheck joins as the node's user
+        cfg = zenoh.Config.from_file(str(out / f"zenoh-{role}.json5"))
+        assert cfg.get_json("connect/endpoints") == '["tls/zenoh:7447"]'
+        assert cfg.get_json("transport/auth/usrpwd/user") == f'"{role}"'
+        assert cfg.get_json("transport/link/tls/root_ca_certificate") == '"/run/secrets/ca.pem"'
+    assert d.endpoint == "tls/127.0.0.1:7447" and d.clients["reader"] == out / "zenoh-reader.json5"
+    with pytest.raises(TwinError, match="already holds a deployment"):
+        secure.write_compose(out)
+
+
+def test_compose_deployment_serves_its_nodes_and_readers(tmp_path):
+    """The compose deployment with a real router (its configuration, the mount at the test's directory, a free port
+    on loopback): a node's configuration connects over TLS with its user, the host reader's receives, the ACL holds."""
+    if not shutil.which("openssl"):
+        pytest.skip("the compose deployment's certificates are made with openssl")
+    port = free_port()
+    out = tmp_path / "secrets"
+    d = secure.write_compose(out, port=port, mount=str(out), listen_host="127.0.0.1")
+
+    def node(role: str) -> zenoh.Config:
+        cfg = zenoh.Config.from_file(str(out / f"zenoh-{role}.json5"))
+        cfg.insert_json5("connect/endpoints", f'["tls/127.0.0.1:{port}"]')  # the certificate names 127.0.0.1 too
+        return cfg
+
+    got: list[tuple[str, bytes]] = []
+    with (zenoh.open(zenoh.Config.from_file(str(d.router))),
+          zenoh.open(zenoh.Config.from_file(str(d.clients["reader"]))) as reader,
+          zenoh.open(node("infer")) as infer, zenoh.open(node("sim")) as sim):
+        reader.declare_subscriber("twin/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+        assert wait_for(lambda: (infer.put("twin/roller_loads/b0", b"ok"), bool(got))[1], timeout=10, step=0.2)
+        sim.put("twin/roller_loads/b0", b"denied")  # not the simulator's key
+        infer.put("twin/state/b0", b"denied")  # not the inference node's
+        sim.put("twin/state/b0", b"ok")
+        assert wait_for(lambda: ("twin/state/b0", b"ok") in got, timeout=10)
+        time.sleep(0.3)
+    assert {k for k, _ in got} == {"twin/roller_loads/b0", "twin/state/b0"} and {p for _, p in got} == {b"ok"}
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(_plain_client(f"tls/127.0.0.1:{port}"))
+
+
+def test_compose_command_line(tmp_path):
+    run = [sys.executable, "-m", "twin.service.secure", "compose"]
+    ok = subprocess.run([*run, str(tmp_path / "s")], capture_output=True, text=True)
+    if not shutil.which("openssl"):
+        assert ok.returncode == 2 and "openssl is needed" in ok.stderr
+        return
+    assert ok.returncode == 0 and "zenoh-reader.json5" in ok.stdout, ok.stderr
+    again = subprocess.run([*run, str(tmp_path / "s")], capture_output=True, text=True)
+    assert again.returncode == 2 and again.stderr.count("\n") == 1 and "already holds a deployment" in again.stderr
+    half = subprocess.run([*run, str(tmp_path / "t"), "--cert", "x.pem"], capture_output=True, text=True)
+    assert half.returncode == 2 and "--cert, --key and --ca go together" in half.stderr

@@ -115,11 +115,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f"{defaults.CACHE_S:g})")
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="a Zenoh JSON5 configuration for the router and every node (each still gets its own mode: "
-                        "router on --port, clients connecting to it)")
+                        "router on --port, clients connecting to it; with --secure the credentials, the access "
+                        "control and TLS are written over it, and it may not set them itself)")
     p.add_argument("--secure", action="store_true",
                    help="authenticated deployment: per-run Zenoh user/password for each node and for outside readers "
                         "(twin up prints the reader's configuration file), and an access control list on the router "
                         "(each node may put only its own keys; readers may only subscribe and query)")
+    p.add_argument("--tls-cert", type=Path, default=None, metavar="PEM",
+                   help="with --secure: your own router certificate (for 127.0.0.1) instead of a generated one; "
+                        "with --tls-key and --tls-ca (the CA that signed it, which every client then trusts)")
+    p.add_argument("--tls-key", type=Path, default=None, metavar="PEM", help="with --tls-cert: its private key")
+    p.add_argument("--tls-ca", type=Path, default=None, metavar="PEM", help="with --tls-cert: its CA certificate")
     p.add_argument("--background-nice", type=nice_value, default=defaults.BACKGROUND_NICE, metavar="N",
                    help=f"nice value of the recorder and the monitor (default {defaults.BACKGROUND_NICE}; 0: the "
                         "same priority as the simulator and the inference node): on a busy machine they then yield "
@@ -153,18 +159,24 @@ def cache_blocks(args: argparse.Namespace) -> int:
     return max(1, math.ceil(args.cache * args.sample_rate / args.block))
 
 
+def zenoh_config_arg(args: argparse.Namespace) -> list[str]:
+    """A node's --zenoh-config: the one given to twin up (with --secure each node gets its role's configuration,
+    written over it, instead: Twin.spawn)."""
+    return ["--zenoh-config", str(args.zenoh_config)] if args.zenoh_config and not args.secure else []
+
+
 def _node_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
     # clients of the router: a node listens nowhere, everything passes the router (and its access control)
     return [sys.executable, "-m", module, "--mode", "client", "--connect", endpoint, "--bearing-id", args.bearing_id,
             "--log-level", args.log_level, "--cache-blocks", str(cache_blocks(args)),
-            *(["--zenoh-config", str(args.zenoh_config)] if args.zenoh_config else []),
+            *zenoh_config_arg(args),
             *forwarded(args, args.bearing_actions), *extra]
 
 
 def _fleet_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str) -> list[str]:
     return [sys.executable, "-m", module, "--mode", "client", "--connect", endpoint, "--log-level", args.log_level,
             "--cache-blocks", str(cache_blocks(args)),
-            *(["--zenoh-config", str(args.zenoh_config)] if args.zenoh_config else []),
+            *zenoh_config_arg(args),
             *forwarded(args, args.bearing_actions), *extra]
 
 
@@ -284,7 +296,10 @@ class Twin:
             if args.secure:
                 from twin.service import secure
 
-                self.secure = secure.write_deployment(self._key_dir, defaults.HOST, args.port)
+                tls = (secure.TlsFiles(args.tls_cert, args.tls_key, args.tls_ca) if args.tls_cert is not None
+                       else None)
+                self.secure = secure.write_deployment(self._key_dir, defaults.HOST, args.port, tls_files=tls,
+                                                      base=args.zenoh_config)
                 self.endpoint = self.secure.endpoint
                 opts = zenoh_io.ZenohOptions(mode="router", config_file=self.secure.router)
             elif args.zenoh_config is not None:
@@ -548,9 +563,9 @@ def run(args: argparse.Namespace) -> int:
         raise TwinError(f"--record must end in .rrd, got {args.record}")
     if not args.bearings and (args.dented or args.per_bearing_files or args.sim_threads != 1):
         raise TwinError("--dented, --per-bearing-files and --sim-threads need --bearings")
-    if args.secure and args.zenoh_config is not None:
-        raise TwinError("--secure writes its own Zenoh configurations (credentials, access control); drop "
-                        "--zenoh-config")
+    tls_given = [x is not None for x in (args.tls_cert, args.tls_key, args.tls_ca)]
+    if any(tls_given) and not (all(tls_given) and args.secure):
+        raise TwinError("--tls-cert, --tls-key and --tls-ca go together, with --secure")
     stop = zenoh_io.stop_on_signals()
     twin = Twin(args)
     codes: dict[str, int | None] = {}

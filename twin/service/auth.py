@@ -51,6 +51,15 @@ def write_key_file(path: Path, key: bytes) -> Path:
     return Path(path)
 
 
+def write_env_file(path: Path, key: bytes) -> Path:
+    """Write ``key`` as ``TWIN_KEY=<hex>`` (docker compose's env file) to a new file ``path`` readable and writable
+    by its owner only (0600)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(f"{KEY_ENV}={key.hex()}\n")
+    return Path(path)
+
+
 def _parse_key(text: str, where: str) -> bytes:
     try:
         key = bytes.fromhex(text.strip())
@@ -139,16 +148,13 @@ def main(argv: list[str] | None = None) -> int:
     path = args.env_file or args.key_file
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        (write_env_file if args.env_file else write_key_file)(path, new_key())
     except FileExistsError:
         print(f"{p.prog}: error: {path} exists; remove it to draw a new key", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"{p.prog}: error: cannot create {path}: {exc.strerror}", file=sys.stderr)
         return 2
-    key = new_key().hex()
-    with os.fdopen(fd, "w") as f:
-        f.write(f"{KEY_ENV}={key}\n" if args.env_file else key + "\n")
     print(f"wrote a new stream key to {path} (mode 600)")
     return 0
 
