@@ -102,8 +102,11 @@ def test_acl_lets_each_role_put_only_its_own_keys(secure_router):
 def test_twin_up_secure_end_to_end(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    cmd = [sys.executable, "-m", "twin.cli", "up", "--secure", "--port", str(port), "--record",
-           str(tmp_path / "up.rrd"), "--duration", str(DURATION), "--sample-rate", str(RATE), "--block", str(BLOCK)]
+    base = tmp_path / "site.json5"  # a site's own setting, kept under --secure's
+    base.write_text("{ transport: { link: { tx: { lease: 12000 } } } }\n")
+    cmd = [sys.executable, "-m", "twin.cli", "up", "--secure", "--zenoh-config", str(base), "--port", str(port),
+           "--record", str(tmp_path / "up.rrd"), "--duration", str(DURATION), "--sample-rate", str(RATE), "--block",
+           str(BLOCK)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines = []
@@ -115,6 +118,9 @@ def test_twin_up_secure_end_to_end(tmp_path):
                 reader_cfg = m.group(1)
                 break
         assert reader_cfg, "".join(lines)
+        for name in ("zenoh-router.json5", "zenoh-infer.json5"):
+            cfg = zenoh.Config.from_file(str(Path(reader_cfg).with_name(name)))
+            assert cfg.get_json("transport/link/tx/lease") == "12000", name
         with pytest.raises(zenoh.ZError):  # no credentials: no connection
             zenoh.open(_plain_client(ep))
         loads = []
@@ -295,3 +301,11 @@ def test_compose_command_line(tmp_path):
     assert again.returncode == 2 and again.stderr.count("\n") == 1 and "already holds a deployment" in again.stderr
     half = subprocess.run([*run, str(tmp_path / "t"), "--cert", "x.pem"], capture_output=True, text=True)
     assert half.returncode == 2 and "--cert, --key and --ca go together" in half.stderr
+
+
+def test_twin_up_tls_flags_need_secure_and_each_other(tmp_path):
+    tls = ["--tls-cert", "c.pem", "--tls-key", "k.pem", "--tls-ca", "ca.pem"]
+    for extra in (tls, ["--secure", *tls[:2]]):
+        r = subprocess.run([sys.executable, "-m", "twin.cli", "up", "--port", str(free_port()), *extra],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "--tls-cert, --tls-key and --tls-ca go together, with --secure" in r.stderr

@@ -57,3 +57,21 @@ def test_a_file_cut_short_fails_verification(tmp_path):
     (tmp_path / "cut.rrd").write_bytes(data[: len(data) // 2])
     assert rrd_verify(tmp_path / "whole.rrd").returncode == 0
     assert rrd_verify(tmp_path / "cut.rrd").returncode != 0
+
+
+def test_segment_files_lists_this_runs_files_in_order(tmp_path):
+    """What twin up's summary lists besides the recorders' reports: the files on disk, in segment order, without an
+    earlier run's leftovers."""
+    import os
+    import time
+
+    from twin.service.segments import segment_files
+
+    rec = tmp_path / "twin.rrd"
+    for k in (0, 2, 11, 1):
+        segment_path(rec, k).write_bytes(b"x")
+    (tmp_path / "twin-old.rrd").write_bytes(b"x")  # not a segment name
+    assert segment_files(rec) == [segment_path(rec, k) for k in (0, 1, 2, 11)]
+    old = time.time() - 3600
+    os.utime(segment_path(rec, 11), (old, old))  # an earlier, longer run's
+    assert segment_files(rec, since=time.time() - 60) == [segment_path(rec, k) for k in (0, 1, 2)]

@@ -159,6 +159,12 @@ def cache_blocks(args: argparse.Namespace) -> int:
     return max(1, math.ceil(args.cache * args.sample_rate / args.block))
 
 
+def _segment_index(path: str) -> int:
+    """A segment file's index (0 for the recording's own name)."""
+    tail = Path(path).stem.rsplit("-", 1)
+    return int(tail[1]) if len(tail) == 2 and tail[1].isdigit() and len(tail[1]) == 3 else 0
+
+
 def zenoh_config_arg(args: argparse.Namespace) -> list[str]:
     """A node's --zenoh-config: the one given to twin up (with --secure each node gets its role's configuration,
     written over it, instead: Twin.spawn)."""
@@ -283,6 +289,7 @@ class Twin:
         self.last: dict[str, dict[str, Any]] = {}
         self.previous: dict[str, list[dict[str, Any]]] = {n: [] for n in NODE_ORDER}
         self.t0 = time.monotonic()
+        self.started = time.time() - 1.0  # wall clock (s), less the file systems' mtime granularity
         self._zenoh_io = zenoh_io
         if port_in_use(args.port):
             raise TwinError(f"port {args.port} on {defaults.HOST} is in use (another twin up or a Zenoh router "
@@ -324,8 +331,14 @@ class Twin:
 
     def supervision(self) -> dict[str, Any]:
         """What the supervisor did: restarts per node, every unexpected exit, nodes given up on, recording segments."""
-        segs = list(dict.fromkeys(s for st in [*self.previous["viz"], self.last.get("viz", {})]
-                                  for s in st.get("segments", [])))
+        from twin.service.segments import segment_files
+
+        # what the recorders said, and the files on disk: a recorder killed right after it opened a segment never
+        # reported that one (the fleet recorder's per-bearing files are only in its reports)
+        segs = list(dict.fromkeys([*(s for st in [*self.previous["viz"], self.last.get("viz", {})]
+                                     for s in st.get("segments", [])),
+                                   *(str(p) for p in segment_files(self.args.record, since=self.started))]))
+        segs.sort(key=lambda p: (Path(p).stem.rsplit("-", 1)[0], _segment_index(p)))
         return {"restarts": dict(self.restarts), "exits": list(self.events), "failed": dict(self.failed),
                 "max_restarts": self.args.max_restarts, "segments": segs, "uptime_s": time.monotonic() - self.t0}
 

@@ -17,3 +17,13 @@ def next_free_segment(path: Path, after: int = 0) -> int:
     while segment_path(path, k).exists():
         k += 1
     return k
+
+
+def segment_files(path: Path, since: float | None = None) -> list[Path]:
+    """The segment files of a recording at ``path`` that exist, in segment order (written at or after ``since``, a
+    wall-clock time in s, when given: an earlier run's leftovers are not this run's)."""
+    path = Path(path)
+    found = [p for p in [path, *path.parent.glob(f"{path.stem}-[0-9][0-9][0-9]{path.suffix}")] if p.exists()]
+    if since is not None:
+        found = [p for p in found if p.stat().st_mtime >= since]
+    return sorted(found, key=lambda p: 0 if p == path else int(p.stem.rsplit("-", 1)[1]))
