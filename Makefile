@@ -25,7 +25,11 @@ bench: venv
 	.venv/bin/python benchmarks/bench_wire.py
 	.venv/bin/python benchmarks/bench_startup.py
 	.venv/bin/python benchmarks/bench_live.py --duration 60
+	.venv/bin/python benchmarks/bench_live.py --duration 60 --payload binary
 	.venv/bin/python benchmarks/bench_live.py --duration 60 --sample-rate 1000 --block 50
+	.venv/bin/python benchmarks/bench_live.py --duration 60 --sample-rate 50000 --block 500
+	.venv/bin/python benchmarks/bench_sensors.py
+	.venv/bin/python benchmarks/bench_fleet.py
 
 # Regenerate twin/schemas/ from twin/service/wire.py (--check: exit 1 if they are out of date).
 schemas: venv

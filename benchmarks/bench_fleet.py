@@ -58,7 +58,7 @@ REPLAY_S = 1.0
 #: RK4 step of the replayed blocks (s): at 1 kHz within 4e-7 of a 1 us step, and a third of the default's cost
 REPLAY_STEP = 5e-6
 #: the header fields of an answer, read without parsing its arrays (orjson writes them first)
-_HEAD = re.compile(rb'"bearing_id":"([^"]+)","seq":(\d+)')
+_HEAD = re.compile(rb'"bearing_id":"([^"]+)",(?:"stream":"[0-9a-f]+",)?"seq":(\d+)')
 
 
 def cpu_seconds(pid: int) -> float:
