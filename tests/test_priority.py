@@ -16,13 +16,13 @@ from twin.cli.up import background
 from twin.service import defaults, priority
 
 
-def lowered(nice: int) -> tuple[int, int | None]:
-    """(nice value, session group's nice value) of a fresh process after priority.lower(nice): the test process
-    itself must keep its priority."""
+def lowered(nice: int, own_session: bool = True) -> tuple[int, int | None]:
+    """(nice value, session group's nice value) of a fresh process after priority.lower(nice), leading a session of
+    its own or in this one: the test process itself must keep its priority."""
     code = ("import os; from twin.service import priority; "
             f"n = priority.lower({nice}); print(n, os.getpriority(os.PRIO_PROCESS, 0), priority.autogroup_nice())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         start_new_session=True).stdout.split()
+                         start_new_session=own_session).stdout.split()
     assert out[0] == out[1]
     return int(out[0]), None if out[2] == "None" else int(out[2])
 
@@ -32,6 +32,14 @@ def test_lower_sets_the_nice_value_and_the_session_group():
     assert nice == 7
     if Path("/proc/self/autogroup").exists():
         assert group == 7  # own session (start_new_session): its group is this process alone
+
+
+def test_a_process_in_another_session_leaves_its_group_alone():
+    """Started from a shell or by twin up (its session): the nice value drops, the session's group (the shell's, the
+    other nodes') keeps its own."""
+    before = priority.autogroup_nice()
+    nice, group = lowered(9, own_session=False)
+    assert nice == 9 and group == before == priority.autogroup_nice()
 
 
 def test_lower_zero_changes_nothing_and_bad_values_are_refused():

@@ -69,7 +69,10 @@ PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent() -> None:
-    """In a child before exec (``preexec_fn``): ask Linux for SIGTERM when the parent dies, even by SIGKILL."""
+    """In a child before exec (``preexec_fn``): ask Linux for SIGTERM when the parent dies, even by SIGKILL; and
+    write to the terminal although the node's process group is not the terminal's foreground (``stty tostop``
+    would stop it with SIGTTOU)."""
+    signal.signal(signal.SIGTTOU, signal.SIG_IGN)
     try:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
     except (OSError, AttributeError):  # not Linux: the nodes' parent watchdog (twin.service.node_cli) remains
@@ -343,12 +346,13 @@ class Twin:
                 "max_restarts": self.args.max_restarts, "segments": segs, "uptime_s": time.monotonic() - self.t0}
 
     def spawn(self, name: str, cmd: list[str]) -> None:
-        """Start a node process in its own session (Ctrl-C reaches only `twin up`), dying with `twin up`; with
+        """Start a node process in its own process group (Ctrl-C reaches only `twin up`), dying with `twin up`; with
         --secure it joins with its role's Zenoh configuration (its credentials)."""
         if self.secure is not None and "--zenoh-config" not in cmd:
             cmd = [*cmd, "--zenoh-config", str(self.secure.clients[name])]
         self.cmds[name] = cmd
-        self.procs[name] = subprocess.Popen(cmd, start_new_session=True, env=self._env, preexec_fn=die_with_parent)
+        # a process group of its own in twin up's session: one scheduling group (twin.service.priority)
+        self.procs[name] = subprocess.Popen(cmd, process_group=0, env=self._env, preexec_fn=die_with_parent)
 
     def info(self) -> dict[str, dict[str, Any]]:
         """Every node's twin/info reply, by node name (a fleet: the fleet nodes' own replies; the supervisor's left

@@ -57,8 +57,8 @@ RECORD_SERIES_RATE = 1000.0
 RECORD_DRAW_RATE = 25.0
 RECORD_FLUSH = 0.25
 #: nice value twin up gives the recorder and the monitor (twin.service.priority): on a busy machine they yield the CPU
-#: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 20 s at 10 kHz
-#: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 24 ms with these two at 19
+#: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 30 s at 10 kHz
+#: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19
 BACKGROUND_NICE = 19
 #: model the inference node serves
 MODEL = "default"

@@ -5,10 +5,12 @@ and the monitor only need their share of the CPU over seconds, not within the 10
 machine a node started with ``--nice N`` (what ``twin up`` gives the recorder and the monitor,
 :data:`twin.service.defaults.BACKGROUND_NICE`) is scheduled after the latency path whenever both want a core.
 
-On Linux a process's nice value alone does not do this when the kernel groups processes by session
-(``/proc/sys/kernel/sched_autogroup_enabled``, the default of most distributions): the CPU is first shared
-fairly between sessions, and every ``twin up`` node is a session of its own. :func:`lower` therefore sets both
-the process's nice value and its session group's (``/proc/self/autogroup``). Raising a priority needs
+Where the kernel groups processes by session (``/proc/sys/kernel/sched_autogroup_enabled``, the default of most
+distributions) it first shares the CPU fairly between sessions, and a nice value only orders the processes inside
+one. ``twin up`` therefore starts its nodes in its own session (each in a process group of its own, so Ctrl-C
+reaches only ``twin up``): one scheduling group, inside which the recorder's and the monitor's nice values work.
+A node that leads a session of its own (started with ``setsid``) lowers its session group's value too
+(``/proc/self/autogroup``); a node started from a shell leaves the shell's group alone. Raising a priority needs
 privileges; lowering it never does.
 """
 
@@ -28,7 +30,8 @@ AUTOGROUP = Path("/proc/self/autogroup")
 
 def lower(nice: int, autogroup: Path = AUTOGROUP) -> int:
     """Lower this process's CPU priority to nice value ``nice`` (call it before the node starts its threads, which
-    inherit it), and its session group's where the kernel has one; returns the nice value now in effect."""
+    inherit it), and its session group's where the kernel has one and this process leads the session; returns the
+    nice value now in effect."""
     if not NICE_MIN <= nice <= NICE_MAX:
         raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
     if nice == 0:
@@ -36,6 +39,8 @@ def lower(nice: int, autogroup: Path = AUTOGROUP) -> int:
     current = os.getpriority(os.PRIO_PROCESS, 0)
     if nice > current:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
+    if os.getsid(0) != os.getpid():
+        return os.getpriority(os.PRIO_PROCESS, 0)  # the session group is others' too (twin up's, a shell's)
     try:
         autogroup.write_text(f"{nice}\n")
     except FileNotFoundError:
