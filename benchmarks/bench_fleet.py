@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+from procs import cpu_seconds, node_pids
 
 from sim_node.node import SimSettings, fleet_members
 from twin.config import BearingConfig
@@ -59,28 +60,6 @@ REPLAY_S = 1.0
 REPLAY_STEP = 5e-6
 #: the header fields of an answer, read without parsing its arrays (orjson writes them first)
 _HEAD = re.compile(rb'"bearing_id":"([^"]+)",(?:"stream":"[0-9a-f]+",)?"seq":(\d+)')
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def children(parent: int, module: str) -> list[int]:
-    """Child processes of ``parent`` running ``module``."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-        if ppid == parent and module.encode() in cmd:
-            out.append(int(d.name))
-    return out
 
 
 class Answers:
@@ -207,8 +186,8 @@ def up_run(n: int, args: argparse.Namespace) -> dict:
         infer_pid, cpu0, t0 = None, 0.0, 0.0
         cpu_share = float("nan")
         while proc.poll() is None:
-            if infer_pid is None and (pids := children(proc.pid, "infer_node")) and answers.arrived:
-                infer_pid, cpu0, t0 = pids[0], cpu_seconds(pids[0]), time.monotonic()
+            if infer_pid is None and (pid := node_pids(proc.pid).get("infer")) and answers.arrived:
+                infer_pid, cpu0, t0 = pid, cpu_seconds(pid), time.monotonic()
             elif infer_pid is not None:
                 try:
                     cpu_share = (cpu_seconds(infer_pid) - cpu0) / max(1e-9, time.monotonic() - t0)

@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 import orjson
 import zenoh
+from procs import cpu_seconds, node_pids
 
 from twin.service import defaults, wire
 
-NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz", "monitor": "monitor_node"}
 #: py-spy samples per second of --profile
 PROFILE_RATE = 100
 #: functions listed per node by --profile
@@ -53,30 +53,6 @@ WAITS = ("sleep", "wait", "Thread.run")
 HEADER_BYTES = 1024
 #: s between this client's CPU readings of the nodes
 POLL_S = 0.2
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def node_pids(parent: int) -> dict[str, int]:
-    """The node processes started by ``twin up`` (children of ``parent``)."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-        if ppid == parent:
-            for name, module in NODES.items():
-                if module.encode() in cmd:
-                    out[name] = int(d.name)
-    return out
 
 
 def start_profiles(pids: dict[str, int], directory: Path, seconds: float) -> dict[str, subprocess.Popen]:

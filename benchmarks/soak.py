@@ -23,8 +23,9 @@ import threading
 import time
 from pathlib import Path
 
+from procs import node_pids
+
 ROOT = Path(__file__).resolve().parents[1]
-MODULES = {"infer": "infer_node", "viz": "viz", "monitor": "monitor_node", "sim": "sim_node"}
 
 
 def free_port() -> int:
@@ -32,24 +33,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def node_pids(port: int) -> dict[str, int]:
-    """PID of each node process of the twin on ``port`` (from /proc cmdlines)."""
-    out = {}
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if f"tcp/127.0.0.1:{port}".encode() not in cmd or b"-m" not in cmd:
-            continue
-        for name, module in MODULES.items():
-            if module.encode() in cmd:
-                out[name] = int(pid)
-    return out
 
 
 def rss_mb(pid: int) -> float:
@@ -107,7 +90,7 @@ def main() -> int:
     while proc.poll() is None:
         now = time.monotonic()
         if now >= next_rss:
-            sample = {n: rss_mb(pid) for n, pid in node_pids(port).items()}
+            sample = {n: rss_mb(pid) for n, pid in node_pids(proc.pid).items()}
             for n, v in sample.items():
                 rss.setdefault(n, []).append(v)
             print(f"[{now - t0:6.0f} s] RSS MB " + " ".join(f"{n} {v:.0f}" for n, v in sorted(sample.items()))
@@ -116,7 +99,7 @@ def main() -> int:
         if faults and now >= next_fault and now - t0 < args.duration - args.fault_every / 2:
             name = faults[k % len(faults)]
             k += 1
-            pid = node_pids(port).get(name)
+            pid = node_pids(proc.pid).get(name)
             if pid is not None:
                 os.kill(pid, signal.SIGKILL)
                 killed = time.monotonic()

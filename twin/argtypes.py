@@ -63,11 +63,14 @@ def positive_float(text: str) -> float:
     return v
 
 
-def _int_at_least(text: str, lo: int) -> int:
+def int_between(text: str, lo: int, hi: int | None = None) -> int:
+    """An integer from ``text`` with lo <= value (<= hi when given); argparse.ArgumentTypeError otherwise."""
     try:
         v = int(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from exc
+    if hi is not None and not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"{v} is outside {lo}..{hi}")
     if v < lo:
         raise argparse.ArgumentTypeError(f"must be >= {lo}, got {text}")
     return v
@@ -75,12 +78,12 @@ def _int_at_least(text: str, lo: int) -> int:
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
-    return _int_at_least(text, 1)
+    return int_between(text, 1)
 
 
 def nonneg_int(text: str) -> int:
     """argparse type: an integer >= 0."""
-    return _int_at_least(text, 0)
+    return int_between(text, 0)
 
 
 def add_bearing_args(p: argparse.ArgumentParser) -> list[argparse.Action]:

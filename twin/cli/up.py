@@ -162,12 +162,6 @@ def cache_blocks(args: argparse.Namespace) -> int:
     return max(1, math.ceil(args.cache * args.sample_rate / args.block))
 
 
-def _segment_index(path: str) -> int:
-    """A segment file's index (0 for the recording's own name)."""
-    tail = Path(path).stem.rsplit("-", 1)
-    return int(tail[1]) if len(tail) == 2 and tail[1].isdigit() and len(tail[1]) == 3 else 0
-
-
 def zenoh_config_arg(args: argparse.Namespace) -> list[str]:
     """A node's --zenoh-config: the one given to twin up (with --secure each node gets its role's configuration,
     written over it, instead: Twin.spawn)."""
@@ -334,14 +328,15 @@ class Twin:
 
     def supervision(self) -> dict[str, Any]:
         """What the supervisor did: restarts per node, every unexpected exit, nodes given up on, recording segments."""
-        from twin.service.segments import segment_files
+        from twin.service.segments import segment_files, segment_index
 
         # what the recorders said, and the files on disk: a recorder killed right after it opened a segment never
         # reported that one (the fleet recorder's per-bearing files are only in its reports)
         segs = list(dict.fromkeys([*(s for st in [*self.previous["viz"], self.last.get("viz", {})]
                                      for s in st.get("segments", [])),
                                    *(str(p) for p in segment_files(self.args.record, since=self.started))]))
-        segs.sort(key=lambda p: (Path(p).stem.rsplit("-", 1)[0], _segment_index(p)))
+        segs.sort(key=lambda p: (Path(p).stem.rsplit("-", 1)[0] if segment_index(p) else Path(p).stem,
+                                 segment_index(p)))
         return {"restarts": dict(self.restarts), "exits": list(self.events), "failed": dict(self.failed),
                 "max_restarts": self.args.max_restarts, "segments": segs, "uptime_s": time.monotonic() - self.t0}
 

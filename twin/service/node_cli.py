@@ -20,6 +20,7 @@ from twin.argtypes import (
     Parser,
     add_bearing_args,
     bearing_from_args,
+    int_between,
     nonneg_float,
     nonneg_int,
     positive_float,
@@ -100,13 +101,7 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
 
 def nice_value(text: str) -> int:
     """argparse type: a nice value a process may lower itself to."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not priority.NICE_MIN <= n <= priority.NICE_MAX:
-        raise argparse.ArgumentTypeError(f"{n} is outside {priority.NICE_MIN}..{priority.NICE_MAX}")
-    return n
+    return int_between(text, priority.NICE_MIN, priority.NICE_MAX)
 
 
 def node_auth(args: argparse.Namespace, prog: str) -> auth.Authenticator:

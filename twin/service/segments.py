@@ -19,6 +19,12 @@ def next_free_segment(path: Path, after: int = 0) -> int:
     return k
 
 
+def segment_index(path: Path | str) -> int:
+    """The index of a segment file (0 for the recording's own name, or any name without a ``-NNN`` tail)."""
+    tail = Path(path).stem.rsplit("-", 1)
+    return int(tail[1]) if len(tail) == 2 and tail[1].isdigit() and len(tail[1]) == 3 else 0
+
+
 def segment_files(path: Path, since: float | None = None) -> list[Path]:
     """The segment files of a recording at ``path`` that exist, in segment order (written at or after ``since``, a
     wall-clock time in s, when given: an earlier run's leftovers are not this run's)."""
@@ -26,4 +32,4 @@ def segment_files(path: Path, since: float | None = None) -> list[Path]:
     found = [p for p in [path, *path.parent.glob(f"{path.stem}-[0-9][0-9][0-9]{path.suffix}")] if p.exists()]
     if since is not None:
         found = [p for p in found if p.stat().st_mtime >= since]
-    return sorted(found, key=lambda p: 0 if p == path else int(p.stem.rsplit("-", 1)[1]))
+    return sorted(found, key=lambda p: 0 if p == path else segment_index(p))

@@ -1,0 +1,33 @@
+"""The processes a benchmark watches: the node processes ``twin up`` started, and their CPU time (from /proc)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: node name -> the module its process runs (``python -m <module>``)
+NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz", "monitor": "monitor_node"}
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def node_pids(parent: int) -> dict[str, int]:
+    """The node processes started by ``twin up`` (children of ``parent``), by node name."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if ppid == parent:
+            for name, module in NODES.items():
+                if module.encode() in cmd:
+                    out[name] = int(d.name)
+    return out
