@@ -258,6 +258,11 @@ def test_compose_deployment_files_match_the_compose_file(tmp_path):
     assert d.endpoint == "tls/127.0.0.1:7447" and d.clients["reader"] == out / "zenoh-reader.json5"
     with pytest.raises(TwinError, match="already holds a deployment"):
         secure.write_compose(out)
+    bad = tmp_path / "bad.pem"
+    bad.write_text("not a certificate")
+    with pytest.raises(TwinError, match="is not a PEM file"):
+        secure.write_compose(tmp_path / "again", secure.TlsFiles(bad, bad, bad))
+    assert list((tmp_path / "again").iterdir()) == []  # a failed run leaves nothing the next one would refuse
 
 
 def test_compose_deployment_serves_its_nodes_and_readers(tmp_path):

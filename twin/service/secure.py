@@ -24,7 +24,7 @@ file mounts them at (``/run/secrets/<file>``), plus ``zenoh-reader.json5`` for r
 
 from __future__ import annotations
 
-import argparse
+import ipaddress
 import json
 import os
 import secrets
@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twin.argtypes import Parser
 from twin.errors import TwinError
 
 #: the roles that get credentials: the four nodes of twin up, then the outside reader
@@ -120,8 +121,6 @@ def _openssl(*args: str) -> None:
 
 def _san(name: str) -> str:
     """A subjectAltName entry: ``IP:`` for an address, ``DNS:`` for a host name."""
-    import ipaddress
-
     try:
         ipaddress.ip_address(name)
         return f"IP:{name}"
@@ -151,11 +150,11 @@ def make_certificates(directory: Path, host: str | Sequence[str]) -> tuple[Path,
     except (subprocess.SubprocessError, OSError):
         return None
     finally:
-        for f in d.iterdir():
-            if f.is_file():
+        for f in (ca_key, csr, ext, d / "ca.srl"):
+            f.unlink(missing_ok=True)  # nothing else is signed with this CA
+        for f in (ca, cert, key):
+            if f.exists():
                 f.chmod(0o600)
-    for f in (ca_key, csr, ext, d / "ca.srl"):
-        f.unlink(missing_ok=True)  # nothing else is signed with this CA
     return ca, cert, key
 
 
@@ -247,6 +246,12 @@ def _json(doc: dict[str, Any]) -> str:
     return json.dumps(doc, indent=2) + "\n"
 
 
+def _users(directory: Path) -> tuple[dict[str, str], Path]:
+    """A random password per role, and the router's user/password dictionary with them (0600 in ``directory``)."""
+    passwords = {role: secrets.token_hex(PASSWORD_BYTES) for role in ROLES}
+    return passwords, _write(Path(directory) / USERS_FILE, "".join(f"{r}:{p}\n" for r, p in passwords.items()))
+
+
 def write_deployment(directory: Path, host: str, port: int, tls: bool = True, tls_files: TlsFiles | None = None,
                      base: Path | None = None) -> Deployment:
     """Draw a password per role and write (0600, into ``directory``, which should be 0700) the router's dictionary
@@ -254,8 +259,7 @@ def write_deployment(directory: Path, host: str, port: int, tls: bool = True, tl
     with ``tls_files``) and one client configuration per role, each over the ``base`` configuration file."""
     directory = Path(directory)
     base_doc = load_base(base)
-    passwords = {role: secrets.token_hex(PASSWORD_BYTES) for role in ROLES}
-    dictionary = _write(directory / USERS_FILE, "".join(f"{r}:{p}\n" for r, p in passwords.items()))
+    passwords, dictionary = _users(directory)
     certs = tls_files.copy_into(directory) if tls_files is not None else (
         make_certificates(directory, host) if tls else None)
     ca, cert, key = certs if certs is not None else (None, None, None)
@@ -276,6 +280,8 @@ COMPOSE_HOST = "127.0.0.1"
 ROUTER_FILE, USERS_FILE = "zenoh-router.json5", "zenoh-users.txt"
 CA_FILE, CERT_FILE, KEY_FILE = "ca.pem", "server.pem", "server.key"
 KEY_ENV_FILE = "twin.env"
+#: the router's REST interface (its healthcheck's): inside its container only, never on the compose network
+REST_LISTEN = "127.0.0.1:8000"
 
 
 def compose_files() -> list[str]:
@@ -298,43 +304,44 @@ def write_compose(directory: Path, tls_files: TlsFiles | None = None, port: int 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     d.chmod(0o700)
-    taken = [n for n in [*compose_files(), KEY_ENV_FILE, f"zenoh-{READER}.json5"] if (d / n).exists()]
+    names = [*compose_files(), KEY_ENV_FILE, f"zenoh-{READER}.json5"]
+    taken = [n for n in names if (d / n).exists()]
     if taken:
         raise TwinError(f"{d} already holds a deployment ({', '.join(taken)}); remove it first or choose another "
                         f"directory (running containers keep using the old one until restarted)")
-    auth.write_env_file(d / KEY_ENV_FILE, auth.new_key())
-    certs = tls_files.copy_into(d) if tls_files is not None else make_certificates(d, [service, host, "localhost"])
-    if certs is None:
-        raise TwinError("openssl is needed to make the router's TLS certificates (or give your own: --cert, --key, "
-                        "--ca)")
-    ca = certs[0]
-    inside = f"{mount}/"
-    passwords = {role: secrets.token_hex(PASSWORD_BYTES) for role in ROLES}
-    _write(d / USERS_FILE, "".join(f"{r}:{p}\n" for r, p in passwords.items()))
-    endpoint = f"tls/{service}:{port}"
-    clients = {role: _write(d / f"zenoh-{role}.json5",
-                            _json(client_config(role, passwords[role], endpoint, inside + CA_FILE)))
-               for role in NODE_ROLES}
-    router = _write(d / ROUTER_FILE, _json(_merge(router_config(f"tls/{listen_host}:{port}", inside + USERS_FILE,
-                                                                inside + CERT_FILE, inside + KEY_FILE),
-                                                  {"plugins": {"rest": {"http_port": REST_LISTEN}}})))
-    for name in compose_files():
-        (d / name).chmod(0o644)
-    reader = f"tls/{host}:{port}"
-    clients[READER] = _write(d / f"zenoh-{READER}.json5",
-                             _json(client_config(READER, passwords[READER], reader, ca.resolve())))
+    try:
+        certs = tls_files.copy_into(d) if tls_files is not None else make_certificates(d, [service, host, "localhost"])
+        if certs is None:
+            raise TwinError("openssl is needed to make the router's TLS certificates (or give your own: --cert, "
+                            "--key, --ca)")
+        ca = certs[0]
+        inside = f"{mount}/"
+        passwords, _ = _users(d)
+        endpoint = f"tls/{service}:{port}"
+        clients = {role: _write(d / f"zenoh-{role}.json5",
+                                _json(client_config(role, passwords[role], endpoint, inside + CA_FILE)))
+                   for role in NODE_ROLES}
+        router = _write(d / ROUTER_FILE, _json(_merge(router_config(f"tls/{listen_host}:{port}", inside + USERS_FILE,
+                                                                    inside + CERT_FILE, inside + KEY_FILE),
+                                                      {"plugins": {"rest": {"http_port": REST_LISTEN}}})))
+        for name in compose_files():
+            (d / name).chmod(0o644)
+        reader = f"tls/{host}:{port}"
+        clients[READER] = _write(d / f"zenoh-{READER}.json5",
+                                 _json(client_config(READER, passwords[READER], reader, ca.resolve())))
+        auth.write_env_file(d / KEY_ENV_FILE, auth.new_key())
+    except BaseException:
+        for name in names:  # none of them was there: a failed run leaves nothing that the next one would refuse
+            (d / name).unlink(missing_ok=True)
+        raise
     return Deployment(router=router, clients=clients, endpoint=reader, ca=ca)
-
-
-#: the router's REST interface (its healthcheck's): inside its container only, never on the compose network
-REST_LISTEN = "127.0.0.1:8000"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m twin.service.secure compose DIR``: write docker compose's secure deployment; exit 2 on errors."""
-    p = argparse.ArgumentParser(prog="python -m twin.service.secure",
-                                description="Write the files of docker compose's authenticated deployment (users, "
-                                            "access control, TLS, the stream key) into a directory, once.")
+    p = Parser(prog="python -m twin.service.secure",
+               description="Write the files of docker compose's authenticated deployment (users, access control, "
+                           "TLS, the stream key) into a directory, once.")
     sub = p.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("compose", help="the deployment docker-compose.yml mounts (default directory: secrets)")
     c.add_argument("directory", type=Path, nargs="?", default=Path("secrets"))
