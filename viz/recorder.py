@@ -656,11 +656,10 @@ class Recorder:
 
     def _errors(self, qt: np.ndarray, qp: np.ndarray, t: np.ndarray) -> None:
         """Median and largest percent error over the loaded rollers (truth > 1 % of the sample's largest load)."""
-        loaded = qt > LOADED_FRACTION * qt.max(axis=1, keepdims=True)
-        err = np.abs(qp - qt) / np.where(loaded, qt, 1.0) * 100.0
-        rows = loaded.any(axis=1)
+        err = _loaded_error_pct(qt, qp)
+        rows = ~np.isnan(err).all(axis=1)
         if rows.any():
-            masked = np.where(loaded, err, np.nan)[rows]
+            masked = err[rows]
             med = row_nanmedian(masked)
             self._series("error/median_loaded_pct", t[rows], med)
             self._series("error/max_loaded_pct", t[rows], np.nanmax(masked, axis=1))
@@ -765,12 +764,17 @@ class Recorder:
         self.rec.disconnect()
 
 
+def _loaded_error_pct(qt: np.ndarray, qp: np.ndarray) -> np.ndarray:
+    """Abs % error of each sample's loaded rollers (truth > 1 % of the sample's largest), NaN for the others."""
+    loaded = qt > LOADED_FRACTION * qt.max(axis=1, keepdims=True)
+    return np.where(loaded, np.abs(qp - qt) / np.where(loaded, qt, 1.0) * 100.0, np.nan)
+
+
 def _median_loaded_error(qt: np.ndarray, qp: np.ndarray) -> np.ndarray:
     """Median abs % error per sample over its loaded rollers (truth > 1 % of the sample's largest), NaN if none."""
-    loaded = qt > LOADED_FRACTION * qt.max(axis=1, keepdims=True)
-    err = np.where(loaded, np.abs(qp - qt) / np.where(loaded, qt, 1.0) * 100.0, np.nan)
+    err = _loaded_error_pct(qt, qp)
     out = np.full(len(qt), np.nan)
-    rows = loaded.any(axis=1)
+    rows = ~np.isnan(err).all(axis=1)
     out[rows] = row_nanmedian(err[rows])
     return out
 

@@ -108,7 +108,7 @@ class NodeRuntime:
             self._stack = stack.pop_all()
         # what start-up made (modules, the model, the compiled kernels: about 170 000 objects in the inference node)
         # lives as long as the node: out of the cyclic collector's reach, a full collection takes microseconds
-        # instead of the 39 ms it stalled a block for
+        # instead of the 39 ms a scan over them took
         gc.freeze()
         return self
 
