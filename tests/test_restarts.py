@@ -66,8 +66,8 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
     """SIGKILL the inference node, then the recorder, mid-run: both restarted, every block answered and
     recorded (recovered from the caches), exit 0; every segment but the one open at the kill verifies."""
     # the caches live in the publishers' processes: the restarted recorder (6-10 s to come back on a busy machine,
-    # at nice 19) must be up before the simulator ends, or the blocks it missed are gone (a 14 s stream with the
-    # recorder killed 7 s in lost them now and then)
+    # at nice 19) must be up before the simulator ends, or the blocks it missed are gone (a 14 s stream lost them
+    # now and then)
     port, duration, rate, block = free_port(), 18.0, 1000, 50
     rrd = tmp_path / "f.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "twin.cli", "up", "--port", str(port), "--record", str(rrd),
@@ -88,9 +88,9 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
     try:
         while "nodes ready" not in (line := proc.stdout.readline()):
             assert line, proc.stderr.read()
-        time.sleep(2)
+        time.sleep(3)
         os.kill(node_pid("infer_node"), signal.SIGKILL)
-        time.sleep(2)
+        time.sleep(4)  # the recorder's open segment then starts after the restarted inference node's resume point
         os.kill(node_pid("viz"), signal.SIGKILL)
         out, err = proc.communicate(timeout=150)
     finally:

@@ -15,7 +15,6 @@ go before its streams), also when the body raises.
 
 from __future__ import annotations
 
-import gc
 import queue
 import time
 from collections.abc import Callable, Iterable
@@ -106,10 +105,6 @@ class NodeRuntime:
             queryable = zenoh_io.serve_info(self.session, self.bearing_id, self._info)
             stack.callback(queryable.undeclare)
             self._stack = stack.pop_all()
-        # what start-up made (modules, the model, the compiled kernels: about 170 000 objects in the inference node)
-        # lives as long as the node: out of the cyclic collector's reach, a full collection takes microseconds
-        # instead of the 39 ms a scan over them took
-        gc.freeze()
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
