@@ -1,7 +1,8 @@
 """The diagnosis test matrix: 1 mm x 10 um dents on the outer and inner race over 1200-6000 rpm and 5-25 kN,
-and healthy runs over the same ranges, each through the shipped GNN twin and ``twin.monitor.diagnosis``.
+and healthy runs over the same ranges, each through a GNN twin (the shipped ``default`` model, or ``--model``)
+and ``twin.monitor.diagnosis``.
 
-    .venv/bin/python benchmarks/eval_diagnosis.py [--healthy 40] [--json results.json]
+    .venv/bin/python benchmarks/eval_diagnosis.py [--healthy 40] [--model default] [--json results.json]
 
 Prints one row per run and a summary: detection and classification rate, the largest frequency error (%) and
 outer-dent angle error (deg), false alarms on the healthy runs, and the margin between the weakest dent line
@@ -64,10 +65,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--healthy", type=int, default=40, help="healthy runs (default 40)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", default="default", help="the twin's model: a shipped model's name or a directory")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write every row as JSON")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    est = BearingEstimator.load("default")
+    est = BearingEstimator.load(args.model)
     rng = np.random.default_rng(args.seed)
     print(f"load average before: {os.getloadavg()[0]:.2f}; model {est.model_id}")
     rows = []

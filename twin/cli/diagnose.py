@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "static safety factor, the load zone, the ISO 281 rating life and the life used. "
                                    "Writes one JSON report (schema twin/schemas/twin.diagnosis.v1.json).")
     p.add_argument("traj", type=Path, metavar="TRAJ.npz", help="a trajectory from twin simulate")
-    p.add_argument("--model", default="default", help="model directory, or 'default' for the shipped model")
+    p.add_argument("--model", default="default",
+                   help="model directory, or a shipped model: 'default' (the most accurate, the default) or 'small' "
+                        "(6x faster, the live twin's)")
     p.add_argument("--out", type=Path, default=None, metavar="REPORT.json", help="write the report here")
     p.add_argument("--figures", type=Path, default=None, metavar="DIR",
                    help="write residual, envelope-spectrum and contact-pressure figures (PNG) here")

@@ -28,7 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "displacement sweep; show the diagnosis residual (true minus predicted ring net "
                                    f"force) of a dented {_DENTS} with its spectrum and BPFO/BPFI; write metrics.json "
                                    "and PNG figures.")
-    p.add_argument("--model", default="default", help="model directory, or 'default' for the shipped model")
+    p.add_argument("--model", default="default",
+                   help="model directory, or a shipped model: 'default' (the most accurate, the default) or 'small' "
+                        "(6x faster, the live twin's)")
     p.add_argument("--data", type=Path, default=None,
                    help="data set directory with the test trajectory (required without --noise)")
     p.add_argument("--out", type=Path, required=True, help="report directory")

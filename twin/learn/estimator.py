@@ -28,8 +28,10 @@ from twin.learn.model import LearnedBearingModel, ModelOutput, load_model
 if TYPE_CHECKING:
     from twin.learn.fast import FastForward
 
-#: the model shipped with the package (``BearingEstimator.load("default")``)
-DEFAULT_MODEL = Path(__file__).parent / "models" / "default"
+#: the models shipped with the package, by name (``BearingEstimator.load("default")``): ``default``, the most
+#: accurate (latent 64, 2 processor blocks), and ``small`` (latent 32, 1 block), about 6x faster, the live twin's
+SHIPPED_MODELS = {name: Path(__file__).parent / "models" / name for name in ("default", "small")}
+DEFAULT_MODEL = SHIPPED_MODELS["default"]
 #: BearingConfig fields a model may be used with at any value (the graph is built per Z; a model of the
 #: healthy bearing estimates the healthy loads of a damaged one, whose difference is the diagnosis residual)
 #: fewest samples per thread worth a parallel fused pass (below, one thread does it faster)
@@ -86,6 +88,11 @@ def _angles(a: np.ndarray | torch.Tensor, n: int, z: int) -> np.ndarray:
     return t
 
 
+def model_path(source: str | Path) -> Path:
+    """The path of a model: a shipped model's name (:data:`SHIPPED_MODELS`) or a directory / file path."""
+    return SHIPPED_MODELS.get(str(source), Path(source))
+
+
 class BearingEstimator:
     """Load a trained model once and estimate roller loads and ring forces from ring states.
 
@@ -113,9 +120,8 @@ class BearingEstimator:
 
     @classmethod
     def load(cls, source: str | Path = "default", fast: bool | None = None) -> BearingEstimator:
-        """The estimator of a model directory (or its .json / .safetensors), or ``"default"``."""
-        path = DEFAULT_MODEL if str(source) == "default" else Path(source)
-        model, meta = load_model(path)
+        """The estimator of a model directory (or its .json / .safetensors), or a shipped model's name."""
+        model, meta = load_model(model_path(source))
         return cls(model, meta, fast=fast)
 
     def check_config(self, cfg: BearingConfig) -> None:

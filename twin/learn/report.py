@@ -18,7 +18,7 @@ from matplotlib.figure import Figure  # renders PNG with the Agg canvas, no pypl
 
 from twin.config import BearingConfig
 from twin.learn.checkpoint import resolve_dir
-from twin.learn.estimator import DEFAULT_MODEL, FREE_FIELDS
+from twin.learn.estimator import FREE_FIELDS, model_path
 from twin.learn.metrics import GOALS, UNLOADED_ROLLER, DiagnosisResult, Evaluation, residual_spectrum, windows
 from twin.physics.contact import CONTACT_EXPONENT, LOADED_FRACTION
 
@@ -267,7 +267,7 @@ def model_card(meta: dict[str, Any]) -> str:
         "",
         f"- feature set `{spec.get('feature_set')}`, decoder `{spec.get('decoder')}`, latent {spec.get('latent')},"
         f" hidden {spec.get('hidden')}, {spec.get('mlp_layers')} hidden layers per MLP, {spec.get('blocks')}"
-        f" processor blocks; {card.get('parameters')} parameters",
+        f" processor block{'' if spec.get('blocks') == 1 else 's'}; {card.get('parameters')} parameters",
         *([f"- learned load exponent p = {metrics['exponent']:.4f} (the simulator's Palmgren line-contact "
            f"law has {CONTACT_EXPONENT:.4f})"]
           if "exponent" in metrics else []),
@@ -295,7 +295,7 @@ def model_card(meta: dict[str, Any]) -> str:
         f"twin dataset --out {tc.get('data', 'data/paper')}" + ("" if rot else " --no-rotating"),
         card.get("train_command", "twin train ..."),
         f"twin evaluate --model {tc.get('out', 'RUN_DIR')}/model --data {tc.get('data', 'data/paper')} "
-        "--out reports/default",
+        f"--out reports/{Path(tc.get('out', 'RUN_DIR')).name}",
         "```",
         "",
         "## Measured accuracy (`twin evaluate`)",
@@ -334,7 +334,7 @@ def write_model_card(model: str | Path, metrics: dict[str, Any], others: dict[st
     Without ``others`` the comparison columns already in the card are kept. The weights and their
     SHA-256 are untouched, so the model id stays the same.
     """
-    d = resolve_dir(DEFAULT_MODEL if str(model) == "default" else model)
+    d = resolve_dir(model_path(model))
     meta_path = d / "model.json"
     meta = json.loads(meta_path.read_text(encoding="utf-8"))
     card = meta.setdefault("card", {})
