@@ -39,7 +39,7 @@ services:
     <<: *node
     secrets: [ca.pem, zenoh-infer.json5]  # its user, password and the CA
     command: ["twin-infer", "--mode", "client", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--bearing-id",
-              "b0", "--model", "default"]
+              "b0", "--model", "small"]
     depends_on:
       zenoh:
         condition: service_healthy
@@ -122,7 +122,7 @@ services:
     profiles: ["fleet"]
     command: ["twin-infer", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--select", "twin/state/l1-$$*",
               "--name", "infer-l1",
-              "--model", "default"]
+              "--model", "small"]
     depends_on:
       zenoh:
         condition: service_healthy
@@ -140,7 +140,7 @@ services:
     profiles: ["fleet"]
     command: ["twin-infer", "--zenoh-config", "/run/secrets/zenoh-infer.json5", "--select", "twin/state/l2-$$*",
               "--name", "infer-l2",
-              "--model", "default"]
+              "--model", "small"]
     depends_on:
       zenoh:
         condition: service_healthy

@@ -35,8 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", type=node_cli.bearing_id, default=FLEET_NAME, metavar="ID",
                    help=f"fleet: the id the node announces itself under (twin/alive/<ID>/infer, twin/info/<ID>; "
                         f"default {FLEET_NAME}); each bearing it serves also gets twin/alive/<id>/infer")
-    p.add_argument("--model", default="default", metavar="MODEL",
-                   help="'default' (the shipped model) or a model path (default: default)")
+    p.add_argument("--model", default=defaults.MODEL, metavar="MODEL",
+                   help=f"a shipped model ('small', 6x faster, or 'default', the most accurate) or a model path "
+                        f"(default {defaults.MODEL})")
     p.add_argument("--threads", type=int, default=1, metavar="N",
                    help="torch intra-op threads (default 1: the other nodes need the other core)")
     p.add_argument("--estimator", choices=METHODS, default=DEFAULT_METHOD,

@@ -63,7 +63,7 @@ class Estimator(Protocol):
 
 
 def load_estimator(spec: str) -> Estimator:
-    """The shipped model (``default``) or a model path; TwinError if missing or corrupt."""
+    """A shipped model by name (``small``, ``default``) or a model path; TwinError if missing or corrupt."""
     from twin.learn.estimator import BearingEstimator  # torch import only where inference runs
 
     return BearingEstimator.load(spec)

@@ -12,7 +12,7 @@ from sim_node.node import SimNode, SimSettings
 from twin.config import BearingConfig, Defect
 from twin.errors import StabilityError, TwinError
 from twin.physics.contact import RPM
-from twin.service import health, wire, zenoh_io
+from twin.service import defaults, health, wire, zenoh_io
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -153,10 +153,11 @@ def one_torch_thread():
 
 
 def test_shipped_model_over_the_wire_matches_truth(one_torch_thread):
-    """The real estimator behind the node: every block answered, loads within the model's accuracy."""
+    """The real estimator behind the node (the live twin's model): every block answered, loads within the model's
+    accuracy."""
     from infer_node.node import load_estimator
 
-    est = load_estimator("default")
+    est = load_estimator(defaults.MODEL)
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     blocks, n = 60, 50  # 3 s at 1 kHz: the paper profile's F0 -> 2 F0 -> F0 cycle

@@ -21,9 +21,11 @@ BLOCK = 100
 #: bearing at 3000 rpm: cage at 0.416 of it, BPFO = Z f_c = 312 Hz for Z = 15)
 SPEED_RPM = 0.0
 DEMO_SPEED_RPM = 3000.0
-#: largest RK4 step of the live simulator (s); loads match a 1 us step to 1e-11, for half the CPU (the simulator's work
-#: per stream second is set by this step, not by the sample rate)
-INTEGRATOR_STEP = 2e-6
+#: largest RK4 step of the live simulator (s; the simulator's work per stream second is set by this step, not by the
+#: sample rate). At 4 us the roller loads stay within 5e-6 of the largest load of a 1 us run (3.6e-5 with a 1 mm
+#: dent; the small model's median error is 1.6e-4), RK4 is stable below 7.3 us for the default bearing, and the
+#: live simulator takes 34-37 % of a core against 49 % at 2 us (bench_live.py, README performance section)
+INTEGRATOR_STEP = 4e-6
 #: the live load profile repeats every PERIOD seconds; the sine profile's frequency (Hz)
 PERIOD = 3.0
 SINE_FREQUENCY = 2.0
@@ -60,8 +62,10 @@ RECORD_FLUSH = 0.25
 #: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 30 s at 10 kHz
 #: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19
 BACKGROUND_NICE = 19
-#: model the inference node serves
-MODEL = "default"
+#: model the inference node serves: the shipped small model (latent 32, one processor block), which meets every
+#: accuracy goal of the model table and runs a block of 100 in 0.84 ms against the default model's 4.9 ms
+#: (benchmarks/bench_models.py), shortening the model call on the 10 kHz latency path
+MODEL = "small"
 #: the monitor node (twin-monitor): sliding window and health period (s of stream time), the s0 alert limit (ISO 76
 #: asks for s0 >= 2 under shock loads), and its detector modes (twin.monitor.diagnosis.MODES, here for the fast --help)
 MONITOR_WINDOW = 3.0
