@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 
 from sim_node.node import FleetSim, SimNode, SimSettings, fleet_members
 from twin.argtypes import positive_int
 from twin.physics.contact import RPM
-from twin.service import defaults, node_cli, wire, zenoh_io
+from twin.service import defaults, node_cli, priority, wire, zenoh_io
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,6 +23,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait-nodes", type=node_list, default=(), metavar="NODE,...",
                    help=f"before the first block, also wait (up to --wait-subscribers s) until these nodes' "
                         f"liveliness tokens are visible, e.g. infer,viz,monitor (of {','.join(wire.NODES)})")
+    p.add_argument("--compute-nice", type=node_cli.nice_value, default=defaults.SIM_COMPUTE_NICE, metavar="N",
+                   help=f"nice value of the thread that integrates and publishes (default {defaults.SIM_COMPUTE_NICE};"
+                        " 0: unchanged); the Zenoh threads that send the blocks keep the process's, so on a busy "
+                        "machine the next block's integration yields to the inference node and the transport")
     g = p.add_argument_group("fleet")
     g.add_argument("--bearings", type=positive_int, default=None, metavar="N",
                    help=f"simulate N bearings {defaults.FLEET_PREFIX}0 .. {defaults.FLEET_PREFIX}<N-1> in this "
@@ -61,12 +66,33 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh_io.open_session(zenoh_io.options_from_args(args)) as session:
         stop = zenoh_io.stop_on_signals()  # after the session: bad options never touch signals
         if args.bearings is None:
-            SimNode(session, cfg, settings, auth=keys, cache_blocks=args.cache_blocks).run(stop)
+            node = SimNode(session, cfg, settings, auth=keys, cache_blocks=args.cache_blocks)
         else:
             members = fleet_members(args.bearings, cfg, settings, dented=args.dented, prefix=args.prefix)
-            FleetSim([SimNode(session, c, s, auth=keys, cache_blocks=args.cache_blocks) for c, s in members],
-                     threads=args.threads).run(stop)
+            node = FleetSim([SimNode(session, c, s, auth=keys, cache_blocks=args.cache_blocks) for c, s in members],
+                            threads=args.threads)
+        on_lowered_thread(lambda: node.run(stop), args.compute_nice)
     return 0
+
+
+def on_lowered_thread(fn: Callable[[], object], nice: int) -> None:
+    """Run ``fn`` on a thread of its own at nice value ``nice`` (the session's Zenoh threads, started before, keep
+    their priority) and wait for it, re-raising what it raised."""
+    failed: list[BaseException] = []
+
+    def body() -> None:
+        priority.lower_thread(nice)
+        try:
+            fn()
+        except BaseException as exc:  # noqa: BLE001  # handed to the waiting thread
+            failed.append(exc)
+
+    t = threading.Thread(target=body, name="simulate")
+    t.start()
+    while t.is_alive():
+        t.join(0.5)  # in steps: the main thread keeps handling signals
+    if failed:
+        raise failed[0]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

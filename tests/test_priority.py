@@ -69,5 +69,67 @@ def test_nodes_take_nice_and_refuse_bad_values(main, capsys):
 def test_twin_up_lowers_the_recorder_and_the_monitor_only():
     args = build_parser().parse_args(["up"])
     assert args.background_nice == defaults.BACKGROUND_NICE == 19
-    assert background(args) == ["--nice", "19"]
-    assert background(build_parser().parse_args(["up", "--background-nice", "0"])) == []
+    assert args.background_idle is defaults.BACKGROUND_IDLE is True
+    assert background(args) == ["--nice", "19", "--idle"]
+    assert background(build_parser().parse_args(["up", "--background-nice", "0", "--no-background-idle"])) == []
+
+
+def run_code(code: str) -> list[str]:
+    """stdout words of ``code`` run in a fresh interpreter (the test process keeps its own scheduling)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_IDLE"), reason="no SCHED_IDLE on this platform")
+def test_idle_puts_the_process_and_its_later_threads_at_sched_idle():
+    import os
+
+    out = run_code("import os, threading; from twin.service import priority; "
+                   "before = os.sched_getscheduler(0); ok = priority.idle(); seen = []; "
+                   "t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(threading.get_native_id())));"
+                   " t.start(); t.join(); print(before, ok, os.sched_getscheduler(0), seen[0])")
+    assert out == [str(os.SCHED_OTHER), "True", str(os.SCHED_IDLE), str(os.SCHED_IDLE)]
+
+
+def test_lower_thread_leaves_the_threads_already_started_alone():
+    """The simulator's integrating thread drops to nice 10; a thread started before (Zenoh's) keeps 0, one started
+    after inherits 10."""
+    out = run_code("import os, threading; from twin.service import priority; "
+                   "go = threading.Event(); ids = []; "
+                   "t = threading.Thread(target=lambda: (ids.append(threading.get_native_id()), go.wait())); "
+                   "t.start(); n = priority.lower_thread(10); later = []; "
+                   "u = threading.Thread(target=lambda: later.append(os.getpriority(os.PRIO_PROCESS, "
+                   "threading.get_native_id()))); u.start(); u.join(); "
+                   "print(n, os.getpriority(os.PRIO_PROCESS, ids[0]), later[0]); go.set()")
+    assert out == ["10", "0", "10"]
+    with pytest.raises(ValueError, match="outside 0..19"):
+        priority.lower_thread(20)
+
+
+def test_node_flags_idle_and_compute_nice():
+    import sim_node.__main__ as sim_main
+
+    assert viz_main.build_parser().parse_args(["--idle"]).idle
+    assert not monitor_main.build_parser().parse_args([]).idle
+    assert sim_main.build_parser().parse_args([]).compute_nice == defaults.SIM_COMPUTE_NICE == 10
+    assert sim_main.build_parser().parse_args(["--compute-nice", "0"]).compute_nice == 0
+
+
+def test_the_simulator_lowers_only_its_own_thread():
+    """twin-sim runs its loop on a thread of its own at --compute-nice: the calling thread (here the test's) keeps its
+    priority, and what the loop raises reaches the caller."""
+    import os
+    import threading
+
+    from sim_node.__main__ import on_lowered_thread
+
+    before = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seen = []
+    on_lowered_thread(lambda: seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())), 10)
+    assert seen == [max(10, before)]
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == before
+
+    def fail() -> None:
+        raise ValueError("boom")
+
+    with pytest.raises(ValueError, match="boom"):
+        on_lowered_thread(fail, 10)

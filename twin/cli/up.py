@@ -105,7 +105,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"router TCP port on {defaults.HOST} (default {defaults.PORT})")
     p.add_argument("--bearing-id", type=bearing_id, default=defaults.BEARING_ID,
                    help=f"bearing id (default {defaults.BEARING_ID})")
-    p.add_argument("--model", default=defaults.MODEL, help="model for the inference node (default: shipped model)")
+    p.add_argument("--model", default=defaults.MODEL,
+                   help=f"the inference node's model: a shipped model ('small', 6x faster, or 'default', the most "
+                        f"accurate) or a model directory (default {defaults.MODEL})")
     p.add_argument("--viewer", action="store_true", help="also spawn a live Rerun viewer")
     p.add_argument("--summary-period", type=positive_float, default=1.0, metavar="S",
                    help="seconds between summary lines (default 1)")
@@ -133,6 +135,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"nice value of the recorder and the monitor (default {defaults.BACKGROUND_NICE}; 0: the "
                         "same priority as the simulator and the inference node): on a busy machine they then yield "
                         "the CPU to the latency path and catch up after")
+    p.add_argument("--background-idle", action=argparse.BooleanOptionalAction, default=defaults.BACKGROUND_IDLE,
+                   help="run the recorder and the monitor at Linux's SCHED_IDLE policy too, which the latency "
+                        "path preempts at once (default on)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     add_payload_arg(p, what="the predictions (roller_loads, ring_forces)")  # passed on to the inference node
@@ -184,8 +189,9 @@ def _fleet_cmd(module: str, args: argparse.Namespace, endpoint: str, *extra: str
 
 
 def background(args: argparse.Namespace) -> list[str]:
-    """The recorder's and the monitor's priority flag (they yield the CPU to the latency path)."""
-    return ["--nice", str(args.background_nice)] if args.background_nice else []
+    """The recorder's and the monitor's priority flags (they yield the CPU to the latency path)."""
+    return [*(["--nice", str(args.background_nice)] if args.background_nice else []),
+            *(["--idle"] if args.background_idle else [])]
 
 
 def sim_args(args: argparse.Namespace) -> list[str]:

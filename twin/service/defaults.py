@@ -62,6 +62,12 @@ RECORD_FLUSH = 0.25
 #: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 30 s at 10 kHz
 #: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19
 BACKGROUND_NICE = 19
+#: ... and at Linux's SCHED_IDLE policy, which a waking thread of the latency path preempts at once
+#: (twin.service.priority)
+BACKGROUND_IDLE = True
+#: nice value of the simulator's integrating thread (its Zenoh threads keep the process's): the next block's
+#: integration yields to the inference node and the transport of the block just published
+SIM_COMPUTE_NICE = 10
 #: model the inference node serves: the shipped small model (latent 32, one processor block), which meets every
 #: accuracy goal of the model table and runs a block of 100 in 0.84 ms against the default model's 4.9 ms
 #: (benchmarks/bench_models.py), shortening the model call on the 10 kHz latency path

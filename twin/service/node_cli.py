@@ -94,6 +94,9 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
                    help=f"lower the node's CPU priority to nice value N ({priority.NICE_MIN}..{priority.NICE_MAX}; "
                         f"default 0: unchanged): on a busy machine it then yields to the latency path (twin up "
                         f"gives the recorder and the monitor {defaults.BACKGROUND_NICE})")
+    p.add_argument("--idle", action="store_true",
+                   help="run at Linux's SCHED_IDLE policy: only when no other task wants the core, so every wake-up "
+                        "on the latency path preempts it at once (twin up gives it to the recorder and the monitor)")
     zenoh_io.add_zenoh_args(p)
     add_bearing_args(p)
     return p
@@ -201,6 +204,8 @@ def run_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argpars
                         format=f"%(asctime)s {prog} %(levelname)s %(message)s")
     if getattr(args, "nice", 0):
         priority.lower(args.nice)  # before any thread starts: the node's threads inherit it
+    if getattr(args, "idle", False) and not priority.idle():
+        logging.getLogger("twin.node").warning("--idle: this platform has no SCHED_IDLE policy; ignored")
     watch_parent()
     try:
         return int(body(args) or 0)

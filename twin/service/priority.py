@@ -12,12 +12,20 @@ reaches only ``twin up``): one scheduling group, inside which the recorder's and
 A node that leads a session of its own (started with ``setsid``) lowers its session group's value too
 (``/proc/self/autogroup``); a node started from a shell leaves the shell's group alone. Raising a priority needs
 privileges; lowering it never does.
+
+Measured on the 2-core machine (an outside client timing the simulator's blocks through the router while two other
+processes burn both cores): p99 1.7 ms with the cores free, 7.4 ms with the two at nice 19, 3.2 ms with the two at
+``SCHED_IDLE``. Linux does not preempt a running nice-19 task the moment a nice-0 thread wakes, so every wake-up on
+the latency path (a Zenoh thread in each process of each hop) may wait for it; an idle-policy task is preempted at
+once. So the recorder and the monitor also run at ``SCHED_IDLE`` (``--idle``), and the simulator lowers only the
+thread that integrates (:func:`lower_thread`), not its Zenoh threads, which send its blocks.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import threading
 from pathlib import Path
 
 log = logging.getLogger("twin.node")
@@ -48,6 +56,27 @@ def lower(nice: int, autogroup: Path = AUTOGROUP) -> int:
     except OSError as exc:
         log.warning("could not lower the session group's priority (%s): the nice value alone applies", exc)
     return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def idle() -> bool:
+    """Schedule this process (the calling thread and the threads it starts) with Linux's ``SCHED_IDLE`` policy: it
+    runs only when no other task wants the core; returns False where the platform has no such policy."""
+    if not hasattr(os, "SCHED_IDLE"):
+        return False
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    return True
+
+
+def lower_thread(nice: int) -> int:
+    """Lower only the calling thread to nice value ``nice`` (Linux keeps a nice value per thread; the threads already
+    started, Zenoh's among them, keep theirs, and the threads it starts later inherit it); returns the value now in
+    effect."""
+    if not NICE_MIN <= nice <= NICE_MAX:
+        raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+    tid = threading.get_native_id()
+    if nice > os.getpriority(os.PRIO_PROCESS, tid):
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+    return os.getpriority(os.PRIO_PROCESS, tid)
 
 
 def autogroup_nice(autogroup: Path = AUTOGROUP) -> int | None:
