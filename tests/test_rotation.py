@@ -47,8 +47,11 @@ def peak_frequency(signal: np.ndarray, dt: float) -> float:
 
 
 # -- 0 rpm is the stationary bearing ------------------------------------------------------------
-def test_zero_rpm_reproduces_the_stationary_kernel_bit_for_bit():
-    """The kernel's states at 0 rpm without defects equal, bit for bit, those of the kernel before rotation."""
+def test_zero_rpm_reproduces_the_stationary_kernel():
+    """The kernel's states at 0 rpm without defects equal those of the kernel before rotation: bit for bit on the CPU
+    that wrote the golden file, and to 1e-12 of each vector's largest value on another (LLVM compiles the kernel for
+    the CPU it runs on; on an AMD EPYC Zen 3 the y components differed by 2e-14 relative, the x components, zero
+    but for rounding, by 1e-17 of the y ones)."""
     cfg = BearingConfig()
     g = np.load(GOLDEN)
     n = len(g["f_ext"])
@@ -59,8 +62,10 @@ def test_zero_rpm_reproduces_the_stationary_kernel_bit_for_bit():
                            cfg.roller_angles(), params, np.zeros((0, 4)), float(g["step"]), int(g["substeps"]), out,
                            angles_out)
     assert bad == -1
-    np.testing.assert_array_equal(out, g["states"])
-    np.testing.assert_array_equal(state, g["final"])
+    pairs = np.abs(g["states"]).max(axis=0).reshape(4, 2).max(axis=1)  # each (x, y) vector's largest component
+    atol = 1e-12 * np.repeat(pairs, 2)
+    assert np.all(np.abs(out - g["states"]) <= atol), np.abs(out - g["states"]).max(axis=0) / atol
+    assert np.all(np.abs(state - g["final"]) <= atol)
     assert not angles_out.any()
 
 
