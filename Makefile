@@ -22,9 +22,12 @@ bench: venv
 	.venv/bin/python benchmarks/bench_physics.py
 	.venv/bin/python benchmarks/bench_cli.py
 	.venv/bin/python benchmarks/bench_inference.py
+	test -d data/paper || .venv/bin/twin dataset --out data/paper
+	.venv/bin/python benchmarks/bench_models.py --data data/paper
 	.venv/bin/python benchmarks/bench_wire.py
 	.venv/bin/python benchmarks/bench_startup.py
 	.venv/bin/python benchmarks/bench_live.py --duration 60
+	.venv/bin/python benchmarks/bench_live.py --duration 60 --model default
 	.venv/bin/python benchmarks/bench_live.py --duration 60 --payload binary
 	.venv/bin/python benchmarks/bench_live.py --duration 60 --sample-rate 1000 --block 50
 	.venv/bin/python benchmarks/bench_live.py --duration 60 --sample-rate 50000 --block 500

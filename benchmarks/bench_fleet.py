@@ -14,8 +14,8 @@ subscriber in this process) counts every roller_loads answer per bearing and seq
 ``--profile N``: the inference node's own work for N bearings without Zenoh (CPU per stream second, and
 the shares of the fused pass, decoding and encoding).
 
-``--sim-cost``: the fleet simulator's CPU per bearing and second of stream at RK4 steps of 1 us, the default
-2 us and 5 us, and the largest roller-load difference from 1 us.
+``--sim-cost``: the fleet simulator's CPU per bearing and second of stream at RK4 steps of 1 us, 2 us, the
+default 4 us and 5 us, and the largest roller-load difference from 1 us.
 
 ``--twin-up``: runs ``twin up --bearings N --sample-rate HZ --duration S`` instead (the fleet simulator,
 inference, recorder and monitor as processes) and counts from an outside client the same way; "real time"
@@ -207,15 +207,15 @@ def up_run(n: int, args: argparse.Namespace) -> dict:
 
 
 def sim_cost(args: argparse.Namespace) -> None:
-    """The fleet simulator's CPU per bearing and second of stream at the default and a coarser RK4 step, with the
-    largest roller-load difference from a 1 us step (the paper profile at 3000 rpm, 2 s)."""
+    """The fleet simulator's CPU per bearing and second of stream at RK4 steps from 1 us to a coarser one than the
+    default, with the largest roller-load difference from a 1 us step (the paper profile at 3000 rpm, 2 s)."""
     dt = 1.0 / args.sample_rate
     base = SimSettings(load=DEFAULT_LOAD, shaft_speed=defaults.DEMO_SPEED_RPM * RPM, block=args.block)
     ref = None
     print(f"# simulator: one bearing at {args.sample_rate:g} Hz, paper profile, {defaults.DEMO_SPEED_RPM:g} rpm, 2 s")
     print("| RK4 step | CPU s per stream s | bearings per core | max |dQ| vs 1 us, N | load avg |")
     print("|---------:|-------------------:|------------------:|-----------------:|---------:|")
-    for step in (1e-6, defaults.INTEGRATOR_STEP, REPLAY_STEP):
+    for step in sorted({1e-6, 2e-6, defaults.INTEGRATOR_STEP, REPLAY_STEP}):
         cfg = BearingConfig(sample_period=dt, integrator_step=step)
         prof = base.load_profile(cfg)
         sim = Simulator(cfg, max_load=prof.max_load())

@@ -174,7 +174,7 @@ def main() -> None:
         payload = wire.encode(wire.state_message("b0", 0, cfg, part))
 
         def whole(payload=payload) -> None:
-            node.seq = SeqTracker()
+            node.streams[node.bearing_id].seq = SeqTracker()  # every timing replays the same seq
             assert node.handle(payload) is not None
 
         rows.append({"block": n, "old_graphs_per_s": rate_old, "new_graphs_per_s": rate_new,

@@ -1,8 +1,8 @@
 """Does `twin up` keep up with real time, and how long from state to roller loads?
 
     .venv/bin/python benchmarks/bench_live.py [--sample-rate HZ] [--block N] [--speed-rpm RPM] [--duration S]
-                                              [--port P] [--payload json|binary] [--profile DIR
-                                              [--profile-seconds S]]
+                                              [--port P] [--payload json|binary] [--model MODEL]
+                                              [--profile DIR [--profile-seconds S]]
 
 Runs ``twin up`` as processes (router + four nodes) and listens as an outside Zenoh client on
 ``twin/state/<id>`` and ``twin/roller_loads/<id>``. It reports
@@ -51,8 +51,10 @@ PROFILE_TOP = 8
 WAITS = ("sleep", "wait", "Thread.run")
 #: bytes of each message this client keeps: its header (binary) or its scalar fields (JSON) fit
 HEADER_BYTES = 1024
-#: s between this client's CPU readings of the nodes
-POLL_S = 0.2
+#: s between this client's CPU readings of the nodes. The node processes are found once, when the stream runs: a scan
+#: of /proc holds this process's GIL for milliseconds, and the arrival callbacks wait for it (scanning every 0.2 s
+#: put about 1 % of the stamps 3-5 ms late, the whole of the p99 tail it then measured)
+POLL_S = 0.5
 
 
 def start_profiles(pids: dict[str, int], directory: Path, seconds: float) -> dict[str, subprocess.Popen]:
@@ -128,6 +130,8 @@ def main() -> None:
                     help="twin up --payload: the format of the inference node's predictions")
     ap.add_argument("--state-payload", choices=wire.PAYLOAD_FORMATS, default=defaults.STATE_PAYLOAD,
                     help="twin up --state-payload: the format of the simulator's state and truth blocks")
+    ap.add_argument("--model", default=defaults.MODEL,
+                    help=f"twin up --model: the inference node's model (default {defaults.MODEL})")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR", help="py-spy every node into DIR")
     ap.add_argument("--profile-seconds", type=float, default=20.0, metavar="S")
     args = ap.parse_args()
@@ -135,7 +139,7 @@ def main() -> None:
     cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
            "--sample-rate", str(args.sample_rate), "--block", str(args.block), "--speed-rpm", str(args.speed_rpm),
            "--record", args.record, "--summary-period", "5", "--payload", args.payload,
-           "--state-payload", args.state_payload]
+           "--state-payload", args.state_payload, "--model", args.model]
     for f in recording_files(Path(args.record)):
         f.unlink()  # an earlier run's segments would count as this one's
     load_before = os.getloadavg()[0]
@@ -160,7 +164,7 @@ def main() -> None:
                 if args.profile is not None:
                     profiles = start_profiles(pids, args.profile, args.profile_seconds)
             if cpu0:
-                for k, p in node_pids(proc.pid).items():  # keep each node's last reading before it exits
+                for k, p in pids.items():  # keep each node's last reading before it exits
                     try:
                         cpu1[k] = (time.monotonic(), cpu_seconds(p))
                     except (FileNotFoundError, ProcessLookupError):
@@ -202,7 +206,7 @@ def main() -> None:
     load_after = os.getloadavg()[0]
     print(f"twin up at {args.sample_rate:g} Hz, blocks of {args.block} ({args.sample_rate / args.block:g} msg/s), "
           f"{args.speed_rpm:g} rpm, {args.duration:g} s, {args.state_payload} state / {args.payload} prediction "
-          f"payloads; exit status {proc.returncode}")
+          f"payloads, model {args.model}; exit status {proc.returncode}")
     print(f"blocks answered: {len(arrivals)} (seq contiguous: {seqs == list(range(len(seqs)))})")
     print(f"payloads this client could not decode: {len(bad)}" + (f" (first: {bad[0]})" if bad else ""))
     print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
