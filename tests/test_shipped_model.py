@@ -18,6 +18,7 @@ from twin.learn.metrics import (
     ROTATING,
     displacement_sweep,
     load_metrics,
+    predict_trajectory,
     ring_metrics,
     rotating_metrics,
     rotating_name,
@@ -50,12 +51,6 @@ def test_case():
     return simulate_case(BearingConfig(), 15, 13000.0, SAMPLES)
 
 
-def predict(est, traj):
-    """The estimator's prediction for every sample of ``traj``, at its rollers' angles."""
-    return est.predict(traj.config, traj.ir_pos, traj.ir_vel, traj.or_pos, traj.or_vel, traj.f_ext,
-                       roller_angles=traj.roller_angles)
-
-
 def test_model_identity(est):
     """The model id names features and weights; the card is JSON and lists the training roller counts."""
     assert est.model_id == "gnn-improved-v1-117a000c"
@@ -67,7 +62,7 @@ def test_model_identity(est):
 
 def test_loads_on_the_test_case(est, test_case):
     """Roller-load errors on the test case."""
-    p = predict(est, test_case)
+    p = predict_trajectory(est, test_case)
     m = load_metrics(p.roller_loads, test_case.roller_loads)
     assert m["max_load_N"] == pytest.approx(test_case.roller_loads.max())
     assert m["loaded_median_pct"] < 0.02  # measured 0.00968
@@ -82,7 +77,7 @@ def test_loads_on_the_test_case(est, test_case):
 
 def test_ring_forces_follow_the_load_steps(est, test_case):
     """Ring net-force RMSE in the paper's windows and right after the load steps (% of range)."""
-    p = predict(est, test_case)
+    p = predict_trajectory(est, test_case)
     m = ring_metrics(p, test_case)
     assert m["ring_force_rmse_pct_of_range_max"] < 0.26  # measured 0.129
     assert m["ring_force_transient_rmse_pct_of_range_max"] < 0.3  # measured 0.151, the 25 samples after each step
@@ -108,7 +103,7 @@ def test_generalises_to_unseen_configurations(est, z, f0, bound):
     """Loaded-roller median error (%) on roller counts and loads never trained on (``twin evaluate``'s cases)."""
     assert (z, f0) in GENERALISATION
     traj = simulate_case(BearingConfig(), z, f0, SAMPLES)
-    m = load_metrics(predict(est, traj).roller_loads, traj.roller_loads)
+    m = load_metrics(predict_trajectory(est, traj).roller_loads, traj.roller_loads)
     assert m["loaded_median_pct"] < bound
 
 
@@ -131,7 +126,7 @@ def test_turning_bearings(est, z, f0, rpm, run_up):
     name = rotating_name(z, f0, rpm, run_up)
     traj = simulate_rotating(BearingConfig(), z, f0, rpm, run_up, SAMPLES)
     assert traj.shaft_speed.max() == pytest.approx(rpm * RPM) and traj.cage_angle[-1] > 3 * 2 * np.pi
-    m = rotating_metrics(predict(est, traj), traj)
+    m = rotating_metrics(predict_trajectory(est, traj), traj)
     for key, (bound, measured) in ROTATING_BOUNDS[name].items():
         assert m[key] < bound, (key, m[key], measured)
     # one cage revolution from sample 0 and one from the step up at 2500; the last one (constant load) ends the run
@@ -168,7 +163,7 @@ def test_default_angles_are_the_stationary_bearing(est, test_case):
     """roller_angles = psi_j0 in every sample reproduces the stationary prediction bit for bit."""
     tc = test_case
     a = est.predict(tc.config, tc.ir_pos[:500], tc.ir_vel[:500], tc.or_pos[:500], tc.or_vel[:500], tc.f_ext[:500])
-    b = predict(est, _head(tc, 500))
+    b = predict_trajectory(est, _head(tc, 500))
     for k in ("roller_loads", "contact_forces", "ir_force", "or_force"):
         assert np.array_equal(getattr(a, k), getattr(b, k)), k
 
@@ -295,7 +290,7 @@ def test_cli_predict_turning_bearing(tmp_path, est):
     traj = simulate(cfg, np.tile([0.0, -13000.0], (400, 1)), 4000 * RPM)
     path = traj.save(tmp_path / "turning.npz")
     assert main(["predict", "--in", str(path), "--out", str(tmp_path / "p.npz"), "--quiet"]) == 0
-    p = predict(est, traj)
+    p = predict_trajectory(est, traj)
     with np.load(tmp_path / "p.npz") as z:
         np.testing.assert_array_equal(z["roller_loads"], p.roller_loads)
     m = load_metrics(p.roller_loads, traj.roller_loads)

@@ -12,6 +12,7 @@ from twin.learn.metrics import (
     ROTATING,
     displacement_sweep,
     load_metrics,
+    predict_trajectory,
     ring_metrics,
     rotating_metrics,
     rotating_name,
@@ -32,12 +33,6 @@ def est():
     return BearingEstimator.load("small")
 
 
-def predict(est, traj):
-    """The estimator's prediction for every sample of ``traj``, at its rollers' angles."""
-    return est.predict(traj.config, traj.ir_pos, traj.ir_vel, traj.or_pos, traj.or_vel, traj.f_ext,
-                       roller_angles=traj.roller_angles)
-
-
 def test_identity_and_sizes(est):
     """Its id, sizes and card; the live twin serves it; the fused pass covers it and is the same network."""
     assert est.model_id == "gnn-improved-v1-47c82358"
@@ -52,7 +47,7 @@ def test_identity_and_sizes(est):
     assert est.fast
     torch_path = BearingEstimator.load("small", fast=False)
     traj = simulate_rotating(BearingConfig(), 15, 13000.0, 3000.0, False, 400)
-    a, b = predict(torch_path, traj), predict(est, traj)
+    a, b = predict_trajectory(torch_path, traj), predict_trajectory(est, traj)
     loaded = a.roller_loads > 0
     assert np.array_equal(loaded, b.roller_loads > 0)
     np.testing.assert_allclose(b.roller_loads[loaded], a.roller_loads[loaded], rtol=1e-5)
@@ -61,7 +56,7 @@ def test_identity_and_sizes(est):
 def test_test_case(est):
     """The paper's test case (Z = 15, 13 kN): bounds about 2x the measured values noted beside them."""
     traj = simulate_case(BearingConfig(), 15, 13000.0, SAMPLES)
-    p = predict(est, traj)
+    p = predict_trajectory(est, traj)
     m = load_metrics(p.roller_loads, traj.roller_loads)
     assert m["loaded_median_pct"] < 0.032  # measured 0.0162 (default model 0.00968; goal < 1)
     assert m["loaded_p99_pct"] < 0.29  # measured 0.145 (goal < 5)
@@ -80,7 +75,7 @@ def test_unseen_configurations(est, z, f0, bound):
     """Loaded-roller median error (%) on roller counts and loads never trained on (goal < 3)."""
     assert (z, f0) in GENERALISATION
     traj = simulate_case(BearingConfig(), z, f0, SAMPLES)
-    assert load_metrics(predict(est, traj).roller_loads, traj.roller_loads)["loaded_median_pct"] < bound
+    assert load_metrics(predict_trajectory(est, traj).roller_loads, traj.roller_loads)["loaded_median_pct"] < bound
 
 
 # bounds about 2x the measured values beside them; goals: median < 0.1 %, p99 < 1 %, ring RMSE over a cage
@@ -99,7 +94,7 @@ ROTATING_BOUNDS = {
 def test_turning_bearings(est, z, f0, rpm, run_up):
     """The turning bearings ``twin evaluate`` reports, never trained on."""
     traj = simulate_rotating(BearingConfig(), z, f0, rpm, run_up, SAMPLES)
-    m = rotating_metrics(predict(est, traj), traj)
+    m = rotating_metrics(predict_trajectory(est, traj), traj)
     for key, (bound, measured) in ROTATING_BOUNDS[rotating_name(z, f0, rpm, run_up)].items():
         assert m[key] < bound, (key, m[key], measured)
 
