@@ -38,7 +38,8 @@ t.append(time.perf_counter())
 import torch
 torch.set_num_threads(1)
 t.append(time.perf_counter())
-est = node.load_estimator("default")
+from twin.service import defaults
+est = node.load_estimator(defaults.MODEL)
 t.append(time.perf_counter())
 from twin.config import BearingConfig
 node.InferNode(None, BearingConfig(), est).warm_up()
