@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_live.py [--sample-rate HZ] [--block N] [--speed-rpm RPM] [--duration S]
                                               [--port P] [--payload json|binary] [--model MODEL]
-                                              [--profile DIR [--profile-seconds S]]
+                                              [--background-idle] [--profile DIR [--profile-seconds S]]
 
 Runs ``twin up`` as processes (router + four nodes) and listens as an outside Zenoh client on
 ``twin/state/<id>`` and ``twin/roller_loads/<id>``. It reports
@@ -132,6 +132,8 @@ def main() -> None:
                     help="twin up --state-payload: the format of the simulator's state and truth blocks")
     ap.add_argument("--model", default=defaults.MODEL,
                     help=f"twin up --model: the inference node's model (default {defaults.MODEL})")
+    ap.add_argument("--background-idle", action="store_true",
+                    help="twin up --background-idle: the recorder and the monitor at SCHED_IDLE too")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR", help="py-spy every node into DIR")
     ap.add_argument("--profile-seconds", type=float, default=20.0, metavar="S")
     args = ap.parse_args()
@@ -139,7 +141,8 @@ def main() -> None:
     cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
            "--sample-rate", str(args.sample_rate), "--block", str(args.block), "--speed-rpm", str(args.speed_rpm),
            "--record", args.record, "--summary-period", "5", "--payload", args.payload,
-           "--state-payload", args.state_payload, "--model", args.model]
+           "--state-payload", args.state_payload, "--model", args.model,
+           *(["--background-idle"] if args.background_idle else [])]
     for f in recording_files(Path(args.record)):
         f.unlink()  # an earlier run's segments would count as this one's
     load_before = os.getloadavg()[0]
@@ -206,7 +209,8 @@ def main() -> None:
     load_after = os.getloadavg()[0]
     print(f"twin up at {args.sample_rate:g} Hz, blocks of {args.block} ({args.sample_rate / args.block:g} msg/s), "
           f"{args.speed_rpm:g} rpm, {args.duration:g} s, {args.state_payload} state / {args.payload} prediction "
-          f"payloads, model {args.model}; exit status {proc.returncode}")
+          f"payloads, model {args.model}{', background idle' if args.background_idle else ''}; "
+          f"exit status {proc.returncode}")
     print(f"blocks answered: {len(arrivals)} (seq contiguous: {seqs == list(range(len(seqs)))})")
     print(f"payloads this client could not decode: {len(bad)}" + (f" (first: {bad[0]})" if bad else ""))
     print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "

@@ -69,9 +69,10 @@ def test_nodes_take_nice_and_refuse_bad_values(main, capsys):
 def test_twin_up_lowers_the_recorder_and_the_monitor_only():
     args = build_parser().parse_args(["up"])
     assert args.background_nice == defaults.BACKGROUND_NICE == 19
-    assert args.background_idle is defaults.BACKGROUND_IDLE is True
-    assert background(args) == ["--nice", "19", "--idle"]
-    assert background(build_parser().parse_args(["up", "--background-nice", "0", "--no-background-idle"])) == []
+    assert args.background_idle is defaults.BACKGROUND_IDLE is False
+    assert background(args) == ["--nice", "19"]
+    assert background(build_parser().parse_args(["up", "--background-idle"])) == ["--nice", "19", "--idle"]
+    assert background(build_parser().parse_args(["up", "--background-nice", "0"])) == []
 
 
 def run_code(code: str) -> list[str]:

@@ -137,7 +137,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "the CPU to the latency path and catch up after")
     p.add_argument("--background-idle", action=argparse.BooleanOptionalAction, default=defaults.BACKGROUND_IDLE,
                    help="run the recorder and the monitor at Linux's SCHED_IDLE policy too, which the latency "
-                        "path preempts at once (default on)")
+                        "path preempts at once: 1-2 ms less p99 latency at 10 kHz, but a restarted recorder may then "
+                        "come back too late to recover what it missed (default off)")
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     add_payload_arg(p, what="the predictions (roller_loads, ring_forces)")  # passed on to the inference node

@@ -62,9 +62,12 @@ RECORD_FLUSH = 0.25
 #: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 30 s at 10 kHz
 #: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19
 BACKGROUND_NICE = 19
-#: ... and at Linux's SCHED_IDLE policy, which a waking thread of the latency path preempts at once
-#: (twin.service.priority)
-BACKGROUND_IDLE = True
+#: whether twin up also runs them at Linux's SCHED_IDLE policy, which a waking thread of the latency path preempts
+#: at once (twin.service.priority; --background-idle). Off: with it on, tests/test_restarts.py's twin-up restart
+#: test lost 123-136 of 360 blocks in 2 of 4 full test runs (passing alone 4 of 4); a restarted recorder at
+#: SCHED_IDLE behind an inference node re-answering its backlog is the likely cause, not proven. With it on the
+#: 10 kHz p99 was 11.2 ms over 10 minutes (README, performance)
+BACKGROUND_IDLE = False
 #: nice value of the simulator's integrating thread (its Zenoh threads keep the process's): the next block's
 #: integration yields to the inference node and the transport of the block just published
 SIM_COMPUTE_NICE = 10

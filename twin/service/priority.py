@@ -17,8 +17,9 @@ Measured on the 2-core machine (an outside client timing the simulator's blocks 
 processes burn both cores): p99 1.7 ms with the cores free, 7.4 ms with the two at nice 19, 3.2 ms with the two at
 ``SCHED_IDLE``. Linux does not preempt a running nice-19 task the moment a nice-0 thread wakes, so every wake-up on
 the latency path (a Zenoh thread in each process of each hop) may wait for it; an idle-policy task is preempted at
-once. So the recorder and the monitor also run at ``SCHED_IDLE`` (``--idle``), and the simulator lowers only the
-thread that integrates (:func:`lower_thread`), not its Zenoh threads, which send its blocks.
+once. So a node may also run at ``SCHED_IDLE`` (``--idle``; ``twin up --background-idle`` gives it to the
+recorder and the monitor, off by default: a restarted recorder may then recover too late), and the simulator
+lowers only the thread that integrates (:func:`lower_thread`), not its Zenoh threads, which send its blocks.
 """
 
 from __future__ import annotations
