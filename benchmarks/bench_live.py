@@ -52,8 +52,8 @@ WAITS = ("sleep", "wait", "Thread.run")
 #: bytes of each message this client keeps: its header (binary) or its scalar fields (JSON) fit
 HEADER_BYTES = 1024
 #: s between this client's CPU readings of the nodes. The node processes are found once, when the stream runs: a scan
-#: of /proc holds this process's GIL for milliseconds, and the arrival callbacks wait for it (scanning every 0.2 s
-#: put about 1 % of the stamps 3-5 ms late, the whole of the p99 tail it then measured)
+#: of /proc holds this process's GIL for milliseconds while the arrival callbacks wait for it (scanning every 0.2 s
+#: instead made no clear difference to the p99 in one 60 s run, 14.3 against 14.0-16.3 ms)
 POLL_S = 0.5
 
 

@@ -24,13 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from pathlib import Path
 
 import torch
+from bench_inference import best_rate
 
 from twin.config import BearingConfig
-from twin.learn.estimator import BearingEstimator
+from twin.learn.estimator import SHIPPED_MODELS, BearingEstimator
 from twin.learn.fast import architecture_flops, executed_flops
 from twin.learn.graph import build_graph
 from twin.learn.metrics import evaluate, test_trajectory
@@ -40,24 +40,11 @@ from twin.physics.paper import DEFAULT_LOAD
 from twin.physics.profiles import LoadProfile
 from twin.physics.sensors import DEFAULT_NOISE_POS
 from twin.physics.simulator import Simulator
+from twin.service import defaults
 
-SHIPPED = ("default", "small")
-BLOCK = 100
-SPEED_RPM = 3000.0
+BLOCK = defaults.BLOCK
+SPEED_RPM = defaults.DEMO_SPEED_RPM
 STATE_KEYS = ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext", "roller_angles")
-
-
-def best_seconds(fn, min_time: float, repeat: int) -> float:
-    """Best time of one call of ``fn`` (s), each of ``repeat`` timings running calls for ``min_time`` s."""
-    fn()
-    best = float("inf")
-    for _ in range(repeat):
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < min_time:
-            fn()
-            n += 1
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best
 
 
 def speed(est: BearingEstimator, cfg: BearingConfig, state: dict, min_time: float, repeat: int) -> dict:
@@ -68,13 +55,14 @@ def speed(est: BearingEstimator, cfg: BearingConfig, state: dict, min_time: floa
     g = build_graph(cfg, **state)
     loaded = float((g.overlap[:, :cfg.n_rollers] > 0).sum(1).double().mean())
     one = {k: v[:1] for k, v in state.items()}
-    t_block = best_seconds(lambda: est.predict(cfg, **state), min_time, repeat)
-    t_one = best_seconds(lambda: est.predict(cfg, **one), min_time, repeat)
+    n = len(state["ir_pos"])
+    t_block = n / best_rate(lambda: est.predict(cfg, **state), n, min_time, repeat)
+    t_one = 1 / best_rate(lambda: est.predict(cfg, **one), 1, min_time, repeat)
     return {"latent": gnn.latent, "hidden": gnn.hidden, "blocks": gnn.blocks, "mlp_layers": gnn.mlp_layers,
             "parameters": sum(p.numel() for p in est.model.parameters()),
             "architecture_flops_per_graph": architecture_flops(gnn, cfg.n_rollers),
             "executed_flops_per_graph": executed_flops(gnn, cfg.n_rollers, loaded),
-            "graphs_per_s_block": len(state["ir_pos"]) / t_block, "block_ms": t_block * 1e3,
+            "graphs_per_s_block": n / t_block, "block_ms": t_block * 1e3,
             "one_graph_us": t_one * 1e6}
 
 
@@ -147,10 +135,10 @@ def main() -> None:
     ap.add_argument("--min-time", type=float, default=0.5, help="seconds per timing")
     ap.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write every figure as JSON")
     args = ap.parse_args()
-    models = args.model or [(m, m) for m in SHIPPED]
+    models = args.model or [(m, m) for m in SHIPPED_MODELS]
     torch.set_num_threads(1)
     load_before = os.getloadavg()
-    cfg = BearingConfig(sample_period=1e-4, integrator_step=2e-6)  # the live stream's 10 kHz
+    cfg = BearingConfig(sample_period=1 / defaults.SAMPLE_RATE, integrator_step=defaults.INTEGRATOR_STEP)  # live
     sim = Simulator(cfg, max_load=2 * DEFAULT_LOAD)
     block = sim.advance(LoadProfile("paper", DEFAULT_LOAD, period_samples=3000, repeat=True)
                         .forces(0, BLOCK, cfg.sample_period), SPEED_RPM * RPM)

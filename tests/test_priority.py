@@ -3,6 +3,7 @@ session group's, ``twin up`` gives them :data:`twin.service.defaults.BACKGROUND_
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -80,10 +81,8 @@ def run_code(code: str) -> list[str]:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
 
 
-@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_IDLE"), reason="no SCHED_IDLE on this platform")
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="no SCHED_IDLE on this platform")
 def test_idle_puts_the_process_and_its_later_threads_at_sched_idle():
-    import os
-
     out = run_code("import os, threading; from twin.service import priority; "
                    "before = os.sched_getscheduler(0); ok = priority.idle(); seen = []; "
                    "t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(threading.get_native_id())));"
@@ -118,7 +117,6 @@ def test_node_flags_idle_and_compute_nice():
 def test_the_simulator_lowers_only_its_own_thread():
     """twin-sim runs its loop on a thread of its own at --compute-nice: the calling thread (here the test's) keeps its
     priority, and what the loop raises reaches the caller."""
-    import os
     import threading
 
     from sim_node.__main__ import on_lowered_thread
