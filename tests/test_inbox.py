@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from types import SimpleNamespace
 
 from livehelp import free_port, router, session
 
@@ -41,3 +42,62 @@ def test_inbox_waits_loses_nothing_behind_a_slow_reader_and_closes_while_full():
         inbox.close()
         assert time.monotonic() - t < 2.0
         pub.undeclare()
+
+
+def _sample(zid: str | None, sn: int, name: str):
+    """A stand-in for a zenoh.Sample: the publisher (zid, eid 1) and its sequence number, or no source at all."""
+    info = None if zid is None else SimpleNamespace(source_id=SimpleNamespace(zid=zid, eid=1), source_sn=sn)
+    return SimpleNamespace(source_info=info, name=name)
+
+
+def test_recovered_history_is_delivered_once_per_sequence_number_in_order_with_publishers_interleaved_by_age():
+    """Cache replies and live samples held meanwhile, out of order and twice: each (publisher, sn) once, ascending; the
+    k-th newest of each publisher together; a sample of no sequencing publisher last; the last sn per publisher."""
+    samples = [_sample("a", 3, "a3"), _sample("a", 1, "a1"), _sample("b", 11, "b11"), _sample(None, 0, "plain"),
+               _sample("a", 2, "a2"), _sample("b", 10, "b10"), _sample("a", 3, "a3 again"), _sample("a", 4, "a4")]
+    ordered, last = zenoh_io.in_source_order(samples)
+    assert [s.name for s in ordered] == ["a1", "a2", "a3", "b10", "a4", "b11", "plain"]
+    assert last == {("a", 1): 4, ("b", 1): 11}
+
+
+def test_a_restarted_subscriber_gets_the_cached_samples_then_the_live_ones_each_once_in_order():
+    """Two advanced publishers stream at about 400 Hz with a 40-sample cache; an inbox with history opened five times
+    mid-stream reads, per key, one unbroken run that starts in the cache (about 40 samples before it opened)."""
+    port, cache = free_port(), 40
+    ep = f"tcp/127.0.0.1:{port}"
+    keys = ("test/a/b0", "test/b/b0")
+    stop, count = threading.Event(), [0]
+    with router(port), session(ep) as s_pub, session(ep) as s_sub:
+        pubs = [zenoh_io.advanced_publisher(s_pub, k, cache) for k in keys]
+
+        def stream() -> None:
+            while not stop.is_set():
+                for p in pubs:
+                    p.put(str(count[0]).encode())
+                count[0] += 1
+                time.sleep(0.0025)
+
+        th = threading.Thread(target=stream, daemon=True)
+        th.start()
+        try:
+            time.sleep(0.5)
+            for _ in range(5):
+                before = count[0]
+                inbox = zenoh_io.Inbox(s_sub, "test/*/b0", history=cache)
+                after = count[0]
+                got: dict[str, list[int]] = {k: [] for k in keys}
+                t_end = time.monotonic() + 0.5
+                while time.monotonic() < t_end:
+                    s = inbox.get(timeout=0.05)
+                    if s is not None:
+                        got[str(s.key_expr)].append(int(s.payload.to_bytes()))
+                inbox.close()
+                for k, seq in got.items():
+                    assert seq == list(range(seq[0], seq[0] + len(seq))), f"{k}: not one unbroken run: {seq}"
+                    assert before - cache - 1 <= seq[0] <= after - cache + 2, (k, before, after, seq[:3])
+                    assert seq[-1] >= after  # and the live stream behind it
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            for p in pubs:
+                p.undeclare()

@@ -15,7 +15,6 @@ go before its streams), also when the body raises.
 
 from __future__ import annotations
 
-import queue
 import time
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
@@ -63,8 +62,8 @@ class NodeRuntime:
         #: samples each publisher caches; ``advanced``: zenoh.ext publishers (cache) and subscribers (history,
         #: recovery, miss detection), else plain ones
         self.cache_blocks, self.advanced = int(cache_blocks), advanced
-        #: ``merge_inboxes``: the subscriptions share one queue, so any inbox's get() waits on all of them at once
-        self._merged: queue.Queue[zenoh.Sample] | None = queue.Queue(maxsize=MERGED_CAPACITY) if merge_inboxes else None
+        #: ``merge_inboxes``: the subscriptions share one mailbox, so any inbox's get() waits on all of them at once
+        self._merged = zenoh_io.Mailbox(MERGED_CAPACITY) if merge_inboxes else None
         self.auth = auth or Authenticator()
         self.liveliness_key = wire.liveliness_key(node, bearing_id)  # checks node and id before any declaration
         self._info = info

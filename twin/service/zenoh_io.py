@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import queue
 import re
 import signal
 import threading
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,41 +156,133 @@ def payload_encoding(payload_format: str) -> zenoh.Encoding:
     return zenoh.Encoding(wire.BINARY_ENCODING) if payload_format == "binary" else zenoh.Encoding.APPLICATION_JSON
 
 
+#: the advanced publishers' caches answer history queries on their key plus this suffix (zenoh.ext 1.x:
+#: ``<key>/@adv/pub/<zid>/<eid>/<meta>``), so ``<key_expr>/@adv/**`` reaches every cache of the publishers on
+#: ``key_expr``
+HISTORY_SUFFIX = "@adv/**"
+#: s a (re)started subscriber waits for the caches' answers to its history query (zenoh.ext's own default)
+HISTORY_TIMEOUT_S = 10.0
+
+
+class Mailbox:
+    """Where the samples of one or several inboxes wait for their reader.
+
+    Bounded (``capacity``): a full mailbox makes Zenoh's delivering thread wait, which propagates back-pressure to BLOCK
+    publishers instead of dropping samples. A subscription's recovered history goes in whole, beyond the bound (the
+    live samples behind it then wait until the reader has worked it down)."""
+
+    def __init__(self, capacity: int = 4096):
+        self.capacity = int(capacity)
+        self._items: deque[zenoh.Sample] = deque()
+        self.lock = threading.Condition()
+
+    def put(self, sample: zenoh.Sample, closed: Callable[[], bool]) -> None:
+        """Append one sample; waits while the mailbox is full, but never once ``closed()`` is true."""
+        with self.lock:
+            while len(self._items) >= self.capacity:
+                if closed():
+                    return
+                self.lock.wait(0.1)
+            self._items.append(sample)
+            self.lock.notify_all()
+
+    def extend(self, samples: list[zenoh.Sample]) -> None:
+        """Append recovered samples, all of them (the caller holds :attr:`lock`)."""
+        self._items.extend(samples)
+        self.lock.notify_all()
+
+    def get(self, timeout: float) -> zenoh.Sample | None:
+        """The oldest sample, or None after ``timeout`` seconds without one."""
+        with self.lock:
+            if not self._items and timeout > 0:
+                self.lock.wait_for(lambda: self._items, timeout=timeout)
+            if not self._items:
+                return None
+            sample = self._items.popleft()
+            self.lock.notify_all()  # room for a waiting put
+            return sample
+
+    def wake(self) -> None:
+        """Let every waiting put look at its ``closed()`` again."""
+        with self.lock:
+            self.lock.notify_all()
+
+
 class Inbox:
     """A subscription read with a timeout, so a node's loop can also watch its stop flag.
 
-    Zenoh's callback puts each sample into a bounded queue; :meth:`get` waits on it without polling
-    (an idle polling loop cost a few per cent of a core per node, and up to its sleep in latency). A
-    full queue blocks Zenoh's receive side, which propagates back-pressure to BLOCK publishers
-    instead of dropping samples. With ``history`` it is a zenoh.ext.AdvancedSubscriber: on start it
-    fetches what the (advanced) publishers still cache, up to ``history`` samples per key (what a restarted node
-    missed), and recovers samples lost in between from their caches (heartbeats and sequence numbers); samples
-    lost for good are counted in :attr:`missed`. Inboxes given one ``into`` queue share it: a node that reads several
-    keys waits on all of them at once (``get`` returns the next sample of any; its ``key_expr`` says which).
+    Zenoh's callback puts each sample into a bounded :class:`Mailbox`; :meth:`get` waits on it without polling (an
+    idle polling loop cost a few per cent of a core per node, and up to its sleep in latency). With ``history`` it is
+    a zenoh.ext.AdvancedSubscriber that recovers samples lost in between from the publishers' caches (heartbeats and
+    sequence numbers; samples lost for good are counted in :attr:`missed`), and on start it fetches what the caches
+    still hold, up to ``history`` samples per key (what a restarted node missed), before any live sample: live
+    samples are held until the caches have answered, then each publisher's samples are delivered once each, in its
+    order. (zenoh.ext's own history can lose it all: a live sample that arrives while one of its per-publisher
+    queries is still out is delivered first, and the older ones are then dropped as duplicates; a restarted recorder
+    under load recorded only the live stream that way.) Inboxes given one ``into`` mailbox share it: a node that reads
+    several keys waits on all of them at once (``get`` returns the next sample of any; its ``key_expr`` says which).
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, history: int | None = None,
-                 into: queue.Queue[zenoh.Sample] | None = None):
+                 into: Mailbox | None = None):
         self.missed = 0
         self._miss: Any = None
-        self._queue: queue.Queue[zenoh.Sample] = queue.Queue(maxsize=capacity) if into is None else into
+        self._box = Mailbox(capacity) if into is None else into
         self._closed = False
+        #: live samples that arrived while the history query was out (None once it was answered)
+        self._held: list[zenoh.Sample] | None = None
+        #: per publisher (zid, eid): the last sequence number the recovered history delivered
+        self._recovered: dict[tuple[str, int], int] = {}
+        #: samples the history query delivered (its replies and the live samples held meanwhile, each once)
+        self.recovered = 0
         if history is None:
             self._sub = session.declare_subscriber(key_expr, self._put)
         else:
-            self._sub = zext.declare_advanced_subscriber(
-                session, key_expr, self._put,
-                history=zext.HistoryConfig(detect_late_publishers=True, max_samples=max(1, int(history))),
-                recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
+            self._held = []
+            self._sub = zext.declare_advanced_subscriber(session, key_expr, self._put,
+                                                         recovery=zext.RecoveryConfig(heartbeat=True),
+                                                         subscriber_detection=True)
             self._miss = self._sub.sample_miss_listener(self._on_miss)
+            self._recover(session, key_expr, max(1, int(history)))
 
     def _put(self, sample: zenoh.Sample) -> None:
-        while not self._closed:  # a full queue waits for the reader, but never past close()
-            try:
-                self._queue.put(sample, timeout=0.1)
+        with self._box.lock:
+            if self._held is not None:  # the history is not in yet: live samples wait behind it
+                self._held.append(sample)
                 return
-            except queue.Full:
-                continue
+            if self._recovered:
+                src = _source(sample)
+                if src is not None and src[0] in self._recovered and src[1] <= self._recovered[src[0]]:
+                    return  # zenoh.ext's recovery delivering again what the history already did
+        self._box.put(sample, lambda: self._closed)
+
+    def _recover(self, session: zenoh.Session, key_expr: str, history: int) -> None:
+        """Fetch the caches' samples on ``key_expr`` (up to ``history`` per key), then deliver them with the live
+        samples held meanwhile: per publisher each sequence number once, in order; publishers interleaved by age."""
+        replies: list[zenoh.Sample] = []
+        answered = threading.Event()
+        ke = zenoh.KeyExpr(key_expr)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None and ke.intersects(reply.ok.key_expr):
+                replies.append(reply.ok)
+
+        try:
+            session.get(f"{key_expr}/{HISTORY_SUFFIX}?_max={history}",
+                        zenoh.handlers.Callback(on_reply, answered.set), target=zenoh.QueryTarget.ALL,
+                        consolidation=zenoh.ConsolidationMode.NONE, accept_replies=zenoh.ReplyKeyExpr.ANY,
+                        timeout=HISTORY_TIMEOUT_S)
+        except zenoh.ZError as exc:  # the live stream still flows; only what the caches held is not fetched
+            log.warning("history query on %s failed: %s; going on without the caches' samples", key_expr, exc)
+            answered.set()
+        if not answered.wait(HISTORY_TIMEOUT_S + 1.0):
+            log.warning("the caches did not all answer the history query on %s within %.0f s; going on with %d "
+                        "sample(s)", key_expr, HISTORY_TIMEOUT_S, len(replies))
+        with self._box.lock:
+            held, self._held = self._held or [], None
+            ordered, self._recovered = in_source_order([*replies, *held])
+            self.recovered = len(ordered)
+            self._box.extend(ordered)
 
     def _on_miss(self, miss: Any) -> None:
         self.missed += int(miss.nb)
@@ -199,17 +291,40 @@ class Inbox:
 
     def get(self, timeout: float) -> zenoh.Sample | None:
         """Next sample, or None after ``timeout`` seconds without one."""
-        try:
-            return self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
-        except queue.Empty:
-            return None
+        return self._box.get(timeout)
 
     def close(self) -> None:
         """Undeclare the subscription (and its miss listener)."""
         self._closed = True
+        self._box.wake()
         if self._miss is not None:
             self._miss.undeclare()
         self._sub.undeclare()
+
+
+def _source(sample: zenoh.Sample) -> tuple[tuple[str, int], int] | None:
+    """((publisher zid, eid), sequence number) of a sample from a sequencing (advanced) publisher, else None."""
+    info = sample.source_info
+    if info is None:
+        return None
+    return (str(info.source_id.zid), int(info.source_id.eid)), int(info.source_sn)
+
+
+def in_source_order(samples: list[zenoh.Sample]) -> tuple[list[zenoh.Sample], dict[tuple[str, int], int]]:
+    """``samples`` with each publisher's sequence numbers once each, in order, and the publishers interleaved by age
+    (the k-th newest of each together: the publishers of one stream publish once per block); samples of no
+    sequencing publisher last, as they came. Also returns each publisher's last sequence number."""
+    runs: dict[tuple[str, int], dict[int, zenoh.Sample]] = {}
+    unsequenced = []
+    for s in samples:
+        src = _source(s)
+        if src is None:
+            unsequenced.append(s)
+        else:
+            runs.setdefault(src[0], {}).setdefault(src[1], s)
+    ranked = [(i - len(run), j, run[sn]) for j, run in enumerate(runs.values()) for i, sn in enumerate(sorted(run))]
+    ranked.sort(key=lambda r: r[:2])
+    return [r[2] for r in ranked] + unsequenced, {src: max(run) for src, run in runs.items()}
 
 
 def serve_info(session: zenoh.Session, bearing_id: str, reply: Callable[[], bytes]) -> zenoh.Queryable:
