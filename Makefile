@@ -33,6 +33,8 @@ bench: venv
 	.venv/bin/python benchmarks/bench_live.py --duration 60 --sample-rate 50000 --block 500
 	.venv/bin/python benchmarks/bench_sensors.py
 	.venv/bin/python benchmarks/bench_fleet.py
+	.venv/bin/python benchmarks/bench_history.py
+	.venv/bin/python benchmarks/bench_restarts.py
 
 # Regenerate twin/schemas/ from twin/service/wire.py (--check: exit 1 if they are out of date).
 schemas: venv
