@@ -115,7 +115,9 @@ def main() -> int:
             next_fault += args.fault_every
         time.sleep(0.2)
     client.close()
+    (tmp / "twin-up.log").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(line for line in lines if line.startswith("twin up:")))
+    print(f"soak: twin up's whole output (the nodes' warnings too) in {tmp / 'twin-up.log'}")
     blocks = next((line for line in lines if "twin up: blocks:" in line), "")
     lost = re.search(r"lost (\d+)", blocks)
     for n, vals in sorted(rss.items()):

@@ -14,6 +14,7 @@ import logging
 import re
 import signal
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -162,6 +163,8 @@ def payload_encoding(payload_format: str) -> zenoh.Encoding:
 HISTORY_SUFFIX = "@adv/**"
 #: s a (re)started subscriber waits for the caches' answers to its history query (zenoh.ext's own default)
 HISTORY_TIMEOUT_S = 10.0
+#: slots per requested history sample of the channel the history replies wait in (several keys answer one query)
+HISTORY_CHANNEL_PER_SAMPLE = 16
 
 
 class Mailbox:
@@ -258,24 +261,25 @@ class Inbox:
 
     def _recover(self, session: zenoh.Session, key_expr: str, history: int) -> None:
         """Fetch the caches' samples on ``key_expr`` (up to ``history`` per key), then deliver them with the live
-        samples held meanwhile: per publisher each sequence number once, in order; publishers interleaved by age."""
+        samples held meanwhile: per publisher each sequence number once, in order; publishers interleaved by age.
+
+        The replies go into a channel (held by Zenoh, without Python's lock) and are read from it here: a Python
+        callback per reply ran at the node's pace, and a restarted recorder at nice 19 on a busy machine got only the
+        oldest part of a 10 kHz history before the query's timeout cut it off (a gap of 1 655 blocks)."""
         replies: list[zenoh.Sample] = []
-        answered = threading.Event()
         ke = zenoh.KeyExpr(key_expr)
-
-        def on_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None and ke.intersects(reply.ok.key_expr):
-                replies.append(reply.ok)
-
+        t = time.monotonic()
         try:
-            session.get(f"{key_expr}/{HISTORY_SUFFIX}?_max={history}",
-                        zenoh.handlers.Callback(on_reply, answered.set), target=zenoh.QueryTarget.ALL,
-                        consolidation=zenoh.ConsolidationMode.NONE, accept_replies=zenoh.ReplyKeyExpr.ANY,
-                        timeout=HISTORY_TIMEOUT_S)
+            channel = session.get(f"{key_expr}/{HISTORY_SUFFIX}?_max={history}",
+                                  zenoh.handlers.FifoChannel(HISTORY_CHANNEL_PER_SAMPLE * history),
+                                  target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                                  accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=HISTORY_TIMEOUT_S)
+            for reply in channel:  # ends once every cache has answered, or at the timeout
+                if reply.ok is not None and ke.intersects(reply.ok.key_expr):
+                    replies.append(reply.ok)
         except zenoh.ZError as exc:  # the live stream still flows; only what the caches held is not fetched
             log.warning("history query on %s failed: %s; going on without the caches' samples", key_expr, exc)
-            answered.set()
-        if not answered.wait(HISTORY_TIMEOUT_S + 1.0):
+        if time.monotonic() - t >= HISTORY_TIMEOUT_S:
             log.warning("the caches did not all answer the history query on %s within %.0f s; going on with %d "
                         "sample(s)", key_expr, HISTORY_TIMEOUT_S, len(replies))
         with self._box.lock:
