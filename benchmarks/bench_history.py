@@ -21,52 +21,41 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
+import procs
 import zenoh
 import zenoh.ext as zext
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from twin.service import zenoh_io  # noqa: E402
+from twin.service import zenoh_io
 
 #: bytes of filler after each sample's counter (a state block of the 10 kHz stream is about this size)
 PAYLOAD_FILL = 20_000
 #: s the zenoh.ext subscriber may take to deliver a first sample of every key (its history query's timeout)
 FIRST_WAIT_S = 10.0
-HOG = "import time\nt = time.time()\nwhile time.time() - t < {s}: pass\n"
+def client(endpoint: str) -> zenoh_io.ZenohOptions:
+    """A client session's options, connected to ``endpoint`` (multicast scouting off)."""
+    return zenoh_io.ZenohOptions(mode="client", connect=(endpoint,))
 
 
-def session(mode: str, endpoint: str, listen: bool = False) -> zenoh.Session:
-    """A Zenoh session on loopback, multicast scouting off."""
-    c = zenoh.Config()
-    c.insert_json5("mode", f'"{mode}"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints" if listen else "connect/endpoints", f'["{endpoint}"]')
-    return zenoh.open(c)
-
-
-def zext_subscriber(s: zenoh.Session, key_expr: str, cache: int, sink: list) -> tuple[float, object]:
-    """zenoh.ext's AdvancedSubscriber with history, as the nodes declared it before (s to declare, the subscriber)."""
-    t = time.monotonic()
-    sub = zext.declare_advanced_subscriber(
+def zext_subscriber(s: zenoh.Session, key_expr: str, cache: int, sink: list) -> object:
+    """zenoh.ext's AdvancedSubscriber with history, as the nodes declared it before."""
+    return zext.declare_advanced_subscriber(
         s, key_expr, sink.append, history=zext.HistoryConfig(detect_late_publishers=True, max_samples=cache),
         recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
-    return time.monotonic() - t, sub
 
 
 def trial(kind: str, ep: str, keys: list[str], cache: int, read_s: float, count: list[int]) -> dict:
     """One fresh subscriber session reading ``read_s`` s; per key: first counter, run unbroken, published before."""
     got: dict[str, list[int]] = {k: [] for k in keys}
-    with session("client", ep) as s:
+    with zenoh_io.open_session(client(ep)) as s:
         before = count[0]
         if kind == "zenoh.ext":
             sink: list = []
             t = time.monotonic()
-            _, sub = zext_subscriber(s, "bench/*/b0", cache, sink)
+            sub = zext_subscriber(s, "bench/*/b0", cache, sink)
             while len({str(x.key_expr) for x in list(sink)}) < len(keys) and time.monotonic() - t < FIRST_WAIT_S:
                 time.sleep(0.01)
             t_open = time.monotonic() - t  # to a first sample of every key (its history is delivered before it)
@@ -106,12 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     ep = f"tcp/127.0.0.1:{a.port}"
     keys = [f"bench/k{i}/b0" for i in range(a.keys)]
     hold_s = 2 * a.trials * (a.read + 8) + 30
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG.format(s=hold_s)]) for _ in range(a.hogs)]
+    hogs = procs.busy(a.hogs, hold_s)
     os.nice(19)
     stop, count = threading.Event(), [0]
     results: dict[str, list[dict]] = {"zenoh.ext": [], "Inbox": []}
     try:
-        with session("router", ep, listen=True), session("client", ep) as s_pub:
+        with zenoh_io.open_session(zenoh_io.router_options(a.port)), zenoh_io.open_session(client(ep)) as s_pub:
             pubs = [zenoh_io.advanced_publisher(s_pub, k, a.cache) for k in keys]
             fill = b" " + b"x" * PAYLOAD_FILL
 
@@ -134,9 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             for pub in pubs:
                 pub.undeclare()
     finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
+        procs.stop(hogs)
     for kind, rs in results.items():
         print(f"{kind:>9s}: history lost in {sum(r['lost'] for r in rs)} of {len(rs)} trials, broken runs in "
               f"{sum(r['broken'] for r in rs)}; to the history {statistics.median(r['open_s'] for r in rs):.2f} s "

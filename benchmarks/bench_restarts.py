@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import procs
+
 from twin.service import defaults
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,19 +34,6 @@ DURATION_S, RATE_HZ, BLOCK, SEGMENT_S = 18.0, 1000, 50, 3
 KILL_INFER_AFTER_S, KILL_VIZ_AFTER_S = 3.0, 4.0
 #: s each busy process runs (from nodes ready: past both kills and restarts)
 BUSY_S = 15.0
-BUSY = "import time\nt = time.time()\nwhile time.time() - t < {s}: pass\n"
-
-
-def node_pid(module: str, port: int) -> int:
-    """The pid of ``python -m <module>`` connected to the run's router."""
-    for pid in os.listdir("/proc"):
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except (OSError, ValueError):
-            continue
-        if b"-m" in cmd and module.encode() in cmd and f"tcp/127.0.0.1:{port}".encode() in cmd:
-            return int(pid)
-    raise RuntimeError(f"no {module} process on port {port}")
 
 
 def one_run(port: int, busy: int, out_dir: Path, stream: list[str]) -> tuple[int, str]:
@@ -58,16 +47,14 @@ def one_run(port: int, busy: int, out_dir: Path, stream: list[str]) -> tuple[int
         while "nodes ready" not in (line := proc.stdout.readline()):
             if not line:
                 return proc.wait(), proc.stderr.read().strip().splitlines()[-1]
-        hogs = [subprocess.Popen([sys.executable, "-c", BUSY.format(s=BUSY_S)]) for _ in range(busy)]
+        hogs = procs.busy(busy, BUSY_S)
         time.sleep(KILL_INFER_AFTER_S)
-        os.kill(node_pid("infer_node", port), signal.SIGKILL)
+        os.kill(procs.node_pids(proc.pid)["infer"], signal.SIGKILL)
         time.sleep(KILL_VIZ_AFTER_S)
-        os.kill(node_pid("viz", port), signal.SIGKILL)
+        os.kill(procs.node_pids(proc.pid)["viz"], signal.SIGKILL)
         out, err = proc.communicate(timeout=150)
     finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
+        procs.stop(hogs)
         if proc.poll() is None:
             proc.kill()
             proc.wait()

@@ -1,8 +1,11 @@
-"""The processes a benchmark watches: the node processes ``twin up`` started, and their CPU time (from /proc)."""
+"""The processes a benchmark watches or starts: the node processes ``twin up`` started, their CPU time (from /proc),
+and busy processes that take the cores."""
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 #: node name -> the module its process runs (``python -m <module>``)
@@ -31,3 +34,19 @@ def node_pids(parent: int) -> dict[str, int]:
                 if module.encode() in cmd:
                     out[name] = int(d.name)
     return out
+
+
+#: a process that keeps one core busy for ``{s}`` seconds
+_BUSY = "import time\nt = time.time()\nwhile time.time() - t < {s}: pass\n"
+
+
+def busy(n: int, seconds: float) -> list[subprocess.Popen]:
+    """``n`` processes at nice 0, each keeping a core busy for ``seconds`` (stop them with :func:`stop`)."""
+    return [subprocess.Popen([sys.executable, "-c", _BUSY.format(s=seconds)]) for _ in range(n)]
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    """Kill ``procs`` and reap them."""
+    for p in procs:
+        p.kill()
+        p.wait()
