@@ -161,10 +161,12 @@ def payload_encoding(payload_format: str) -> zenoh.Encoding:
 #: ``<key>/@adv/pub/<zid>/<eid>/<meta>``), so ``<key_expr>/@adv/**`` reaches every cache of the publishers on
 #: ``key_expr``
 HISTORY_SUFFIX = "@adv/**"
-#: s a (re)started subscriber waits for the caches' answers to its history query (zenoh.ext's own default)
+#: s a (re)started subscriber waits for the caches' answers to its history query
 HISTORY_TIMEOUT_S = 10.0
 #: slots per requested history sample of the channel the history replies wait in (several keys answer one query)
 HISTORY_CHANNEL_PER_SAMPLE = 16
+#: samples an inbox's own mailbox holds before Zenoh's delivering thread waits for the reader
+INBOX_CAPACITY = 4096
 
 
 class Mailbox:
@@ -174,7 +176,7 @@ class Mailbox:
     publishers instead of dropping samples. A subscription's recovered history goes in whole, beyond the bound (the
     live samples behind it then wait until the reader has worked it down)."""
 
-    def __init__(self, capacity: int = 4096):
+    def __init__(self, capacity: int = INBOX_CAPACITY):
         self.capacity = int(capacity)
         self._items: deque[zenoh.Sample] = deque()
         self.lock = threading.Condition()
@@ -226,8 +228,8 @@ class Inbox:
     several keys waits on all of them at once (``get`` returns the next sample of any; its ``key_expr`` says which).
     """
 
-    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 4096, history: int | None = None,
-                 into: Mailbox | None = None):
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = INBOX_CAPACITY,
+                 history: int | None = None, into: Mailbox | None = None):
         self.missed = 0
         self._miss: Any = None
         self._box = Mailbox(capacity) if into is None else into
