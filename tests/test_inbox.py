@@ -101,3 +101,65 @@ def test_a_restarted_subscriber_gets_the_cached_samples_then_the_live_ones_each_
             th.join(timeout=5)
             for p in pubs:
                 p.undeclare()
+
+
+class _CutInbox(zenoh_io.Inbox):
+    """An inbox whose first history answer loses its newest ``cut`` samples (as a timeout cuts a slow answer off) and,
+    with ``refetch=False``, whose gap queries come back empty (as when the cache no longer holds the gap)."""
+
+    cut, refetch = 25, True
+
+    def _collect(self, query):
+        replies = super()._collect(query)
+        self._answers = getattr(self, "_answers", 0) + 1
+        if self._answers == 1:
+            return sorted(replies, key=lambda r: r.source_info.source_sn)[: -self.cut]
+        return replies if self.refetch else []
+
+
+def _read_runs(inbox: zenoh_io.Inbox, seconds: float) -> list[int]:
+    got = []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        s = inbox.get(timeout=0.05)
+        if s is not None:
+            got.append(int(s.payload.to_bytes()))
+    return got
+
+
+def test_a_history_answer_cut_short_is_completed_by_sequence_number_or_its_loss_counted():
+    """An advanced publisher streams at about 400 Hz with a 60-sample cache; an inbox whose history answer lost its
+    newest 25 samples fetches that gap by sequence number and reads one unbroken run into the live stream (nothing
+    missed); when the gap cannot be fetched either, the run has one jump and ``missed`` counts exactly its size (the
+    cut less the few samples that also came live)."""
+    port, cache = free_port(), 60
+    ep = f"tcp/127.0.0.1:{port}"
+    stop, count = threading.Event(), [0]
+    with router(port), session(ep) as s_pub, session(ep) as s_sub:
+        pub = zenoh_io.advanced_publisher(s_pub, "test/a/b0", cache)
+
+        def stream() -> None:
+            while not stop.is_set():
+                pub.put(str(count[0]).encode())
+                count[0] += 1
+                time.sleep(0.0025)
+
+        th = threading.Thread(target=stream, daemon=True)
+        th.start()
+        try:
+            time.sleep(0.5)
+            for refetch in (True, False):
+                before = count[0]
+                inbox = type("Cut", (_CutInbox,), {"refetch": refetch})(s_sub, "test/a/b0", history=cache)
+                seq = _read_runs(inbox, 0.5)
+                inbox.close()
+                assert before - cache - 1 <= seq[0] <= before - cache + 30, (before, seq[:3])
+                jumps = [(a, b) for a, b in zip(seq, seq[1:], strict=False) if b != a + 1]
+                if refetch:
+                    assert jumps == [] and inbox.missed == 0, jumps
+                else:
+                    assert len(jumps) == 1 and jumps[0][1] - jumps[0][0] - 1 == inbox.missed >= _CutInbox.cut - 5, jumps
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            pub.undeclare()

@@ -83,11 +83,15 @@ class NodeRuntime:
         with ExitStack() as stack:  # a failing declaration undeclares the earlier ones
             stack.callback(self._inboxes.clear)  # registered first, so they run last: no lookups once closed
             stack.callback(self._publishers.clear)
-            for key_expr in self._subscribes:
+            for key_expr in self._subscribes:  # every history query out at once, none delivering yet
                 inbox = zenoh_io.Inbox(self.session, key_expr, history=self.cache_blocks if self.advanced else None,
-                                       into=self._merged)
+                                       into=self._merged, start=False)
                 stack.callback(inbox.close)
                 self._inboxes[key_expr] = inbox
+            for inbox in self._inboxes.values():
+                inbox.recover()
+            for inbox in self._inboxes.values():
+                inbox.release()
             for kind in self._publishes:
                 key_expr = wire.key(kind, self.bearing_id)
                 if self.advanced:

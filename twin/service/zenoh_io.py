@@ -161,12 +161,18 @@ def payload_encoding(payload_format: str) -> zenoh.Encoding:
 #: ``<key>/@adv/pub/<zid>/<eid>/<meta>``), so ``<key_expr>/@adv/**`` reaches every cache of the publishers on
 #: ``key_expr``
 HISTORY_SUFFIX = "@adv/**"
-#: s a (re)started subscriber waits for the caches' answers to its history query
+#: s a (re)started subscriber waits for the caches' answers to one history query
 HISTORY_TIMEOUT_S = 10.0
 #: slots per requested history sample of the channel the history replies wait in (several keys answer one query)
 HISTORY_CHANNEL_PER_SAMPLE = 16
+#: s a recovering inbox waits, after the caches' answers, for the first live sample of each publisher: a gap between
+#: a publisher's history and its live stream (its cache answered before the subscription reached it, or the answer
+#: was cut off) is then fetched by sequence number; a publisher silent for longer is taken as it is
+HISTORY_LIVE_WAIT_S = 1.0
 #: samples an inbox's own mailbox holds before Zenoh's delivering thread waits for the reader
 INBOX_CAPACITY = 4096
+
+Source = tuple[str, int]  # an advanced publisher: (zid, eid)
 
 
 class Mailbox:
@@ -221,74 +227,155 @@ class Inbox:
     a zenoh.ext.AdvancedSubscriber that recovers samples lost in between from the publishers' caches (heartbeats and
     sequence numbers; samples lost for good are counted in :attr:`missed`), and on start it fetches what the caches
     still hold, up to ``history`` samples per key (what a restarted node missed), before any live sample: live
-    samples are held until the caches have answered, then each publisher's samples are delivered once each, in its
-    order. (zenoh.ext's own history can lose it all: a live sample that arrives while one of its per-publisher
-    queries is still out is delivered first, and the older ones are then dropped as duplicates; a restarted recorder
-    under load recorded only the live stream that way.) Inboxes given one ``into`` mailbox share it: a node that reads
-    several keys waits on all of them at once (``get`` returns the next sample of any; its ``key_expr`` says which).
+    samples are held until the caches have answered and each publisher's gap between its history and its first live
+    sample is fetched too; then each publisher's samples are delivered once each, in its order. (zenoh.ext's own
+    history can lose it all: a live sample that arrives while one of its per-publisher queries is still out is
+    delivered first, and the older ones are then dropped as duplicates; a restarted recorder under load recorded only
+    the live stream that way.) Inboxes given one ``into`` mailbox share it: a node that reads several keys waits on
+    all of them at once (``get`` returns the next sample of any; its ``key_expr`` says which).
+
+    ``start=False`` sends the history query but leaves the waiting to :meth:`recover` and the delivery to
+    :meth:`release`: a node with several inboxes recovers them all before any of them delivers, so no live sample of
+    one waits in a mailbox (holding up Zenoh's delivering thread) while another's history is still coming in.
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = INBOX_CAPACITY,
-                 history: int | None = None, into: Mailbox | None = None):
+                 history: int | None = None, into: Mailbox | None = None, start: bool = True):
         self.missed = 0
         self._miss: Any = None
         self._box = Mailbox(capacity) if into is None else into
         self._closed = False
-        #: live samples that arrived while the history query was out (None once it was answered)
+        self._session, self._key_expr = session, key_expr
+        #: live samples that arrived while the history was being fetched (None once it was delivered)
         self._held: list[zenoh.Sample] | None = None
-        #: per publisher (zid, eid): the last sequence number the recovered history delivered
-        self._recovered: dict[tuple[str, int], int] = {}
-        #: samples the history query delivered (its replies and the live samples held meanwhile, each once)
+        #: per publisher: the first sequence number of its held live samples
+        self._first_live: dict[Source, int] = {}
+        #: the history fetched by :meth:`recover`, delivered by :meth:`release`
+        self._replies: list[zenoh.Sample] = []
+        self._query: tuple[Any, float] | None = None
+        #: per publisher: the last sequence number the recovered history delivered
+        self._recovered: dict[Source, int] = {}
+        #: publishers of the history with no live sample yet when it was delivered
+        self._silent: set[Source] = set()
+        #: samples the history delivered (the caches' replies and the live samples held meanwhile, each once)
         self.recovered = 0
         if history is None:
             self._sub = session.declare_subscriber(key_expr, self._put)
         else:
             self._held = []
+            self._history = max(1, int(history))
             self._sub = zext.declare_advanced_subscriber(session, key_expr, self._put,
                                                          recovery=zext.RecoveryConfig(heartbeat=True),
                                                          subscriber_detection=True)
             self._miss = self._sub.sample_miss_listener(self._on_miss)
-            self._recover(session, key_expr, max(1, int(history)))
+            self._query = self._ask(f"{key_expr}/{HISTORY_SUFFIX}?_max={self._history}", self._history)
+            if start:
+                self.recover()
+                self.release()
 
     def _put(self, sample: zenoh.Sample) -> None:
         with self._box.lock:
             if self._held is not None:  # the history is not in yet: live samples wait behind it
                 self._held.append(sample)
+                src = _source(sample)
+                if src is not None and src[1] < self._first_live.get(src[0], src[1] + 1):
+                    self._first_live[src[0]] = src[1]
+                    self._box.lock.notify_all()  # recover() may be waiting for this publisher
                 return
             if self._recovered:
                 src = _source(sample)
-                if src is not None and src[0] in self._recovered and src[1] <= self._recovered[src[0]]:
-                    return  # zenoh.ext's recovery delivering again what the history already did
+                if src is not None and src[0] in self._recovered:
+                    last = self._recovered[src[0]]
+                    if src[1] <= last:
+                        return  # zenoh.ext's recovery delivering again what the history already did
+                    if src[0] in self._silent:  # zenoh.ext sees this publisher's first sample: it knows no gap
+                        self._silent.discard(src[0])
+                        if src[1] > last + 1:
+                            self._count_lost(src[1] - last - 1, "a publisher silent while the history came in "
+                                             "skipped ahead of it")
         self._box.put(sample, lambda: self._closed)
 
-    def _recover(self, session: zenoh.Session, key_expr: str, history: int) -> None:
-        """Fetch the caches' samples on ``key_expr`` (up to ``history`` per key), then deliver them with the live
-        samples held meanwhile: per publisher each sequence number once, in order; publishers interleaved by age.
-
-        The replies go into a channel (held by Zenoh, without Python's lock) and are read from it here: a Python
-        callback per reply ran at the node's pace, and a restarted recorder at nice 19 on a busy machine got only the
-        oldest part of a 10 kHz history before the query's timeout cut it off (a gap of 1 655 blocks)."""
-        replies: list[zenoh.Sample] = []
-        ke = zenoh.KeyExpr(key_expr)
-        t = time.monotonic()
+    def _ask(self, selector: str, samples: int) -> tuple[Any, float] | None:
+        """Send a history query (replies into a channel with room for ``samples`` per key); None if it failed."""
         try:
-            channel = session.get(f"{key_expr}/{HISTORY_SUFFIX}?_max={history}",
-                                  zenoh.handlers.FifoChannel(HISTORY_CHANNEL_PER_SAMPLE * history),
-                                  target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-                                  accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=HISTORY_TIMEOUT_S)
+            channel = self._session.get(selector, zenoh.handlers.FifoChannel(HISTORY_CHANNEL_PER_SAMPLE * samples),
+                                        target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                                        accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=HISTORY_TIMEOUT_S)
+        except zenoh.ZError as exc:  # the live stream still flows; only what the caches held is not fetched
+            log.warning("history query %s failed: %s; going on without the caches' samples", selector, exc)
+            return None
+        return channel, time.monotonic()
+
+    def _collect(self, query: tuple[Any, float] | None) -> list[zenoh.Sample]:
+        """The samples on this inbox's key that answered ``query`` (waits until every cache answered, or the timeout).
+
+        The replies wait in a channel (held by Zenoh, without Python's lock): a Python callback per reply ran at the
+        node's pace, and a restarted recorder at nice 19 on a busy machine got only the oldest part of a 10 kHz
+        history before the query's timeout cut it off (a gap of 1 655 blocks)."""
+        if query is None:
+            return []
+        channel, t = query
+        ke = zenoh.KeyExpr(self._key_expr)
+        replies = []
+        try:
             for reply in channel:  # ends once every cache has answered, or at the timeout
                 if reply.ok is not None and ke.intersects(reply.ok.key_expr):
                     replies.append(reply.ok)
-        except zenoh.ZError as exc:  # the live stream still flows; only what the caches held is not fetched
-            log.warning("history query on %s failed: %s; going on without the caches' samples", key_expr, exc)
+        except zenoh.ZError as exc:
+            log.warning("history replies on %s failed: %s; going on with %d sample(s)", self._key_expr, exc,
+                        len(replies))
         if time.monotonic() - t >= HISTORY_TIMEOUT_S:
-            log.warning("the caches did not all answer the history query on %s within %.0f s; going on with %d "
-                        "sample(s)", key_expr, HISTORY_TIMEOUT_S, len(replies))
+            log.warning("the caches did not all answer a history query on %s within %.0f s; going on with %d "
+                        "sample(s)", self._key_expr, HISTORY_TIMEOUT_S, len(replies))
+        return replies
+
+    def recover(self) -> None:
+        """Wait for the caches' answers, then fetch each publisher's gap up to its first live sample (a no-op once
+        done, or without ``history``)."""
+        if self._query is None:
+            return
+        query, self._query = self._query, None
+        replies = self._collect(query)
+        last: dict[Source, tuple[int, str]] = {}  # per publisher: its newest history sample's sn and key
+        for r in replies:
+            src = _source(r)
+            if src is not None and src[1] >= last.get(src[0], (-1, ""))[0]:
+                last[src[0]] = (src[1], str(r.key_expr))
         with self._box.lock:
-            held, self._held = self._held or [], None
-            ordered, self._recovered = in_source_order([*replies, *held])
+            self._box.lock.wait_for(lambda: last.keys() <= self._first_live.keys(), timeout=HISTORY_LIVE_WAIT_S)
+            first = dict(self._first_live)
+        gaps = {src: (sn + 1, first[src] - 1, key) for src, (sn, key) in last.items()
+                if src in first and first[src] > sn + 1}
+        queries = {src: self._ask(f"{key}/@adv/pub/{src[0]}/{src[1]}/**?_sn={a}..{b}", b - a + 1)
+                   for src, (a, b, key) in gaps.items()}
+        for src, q in queries.items():
+            a, b, key = gaps[src]
+            fetched = [r for r in self._collect(q) if (rs := _source(r)) is not None and rs[0] == src
+                       and a <= rs[1] <= b]
+            replies += fetched
+            got = len({_source(r)[1] for r in fetched})
+            log.warning("%s: the history ended %d sample(s) before the live stream; %d fetched again by sequence "
+                        "number", key, b - a + 1, got)
+            if got < b - a + 1:
+                self._count_lost(b - a + 1 - got, f"{key} between its history and its live stream")
+        self._replies = replies
+
+    def release(self) -> None:
+        """Deliver the recovered history and the live samples held meanwhile (after :meth:`recover`)."""
+        self.recover()
+        with self._box.lock:
+            if self._held is None:
+                return
+            held, self._held = self._held, None
+            ordered, self._recovered = in_source_order([*self._replies, *held])
+            self._silent = self._recovered.keys() - self._first_live.keys()
+            self._replies, self._first_live = [], {}
             self.recovered = len(ordered)
             self._box.extend(ordered)
+
+    def _count_lost(self, n: int, where: str) -> None:
+        self.missed += n
+        log.warning("%d sample(s) on %s lost for good (%s)", n, self._key_expr, where)
 
     def _on_miss(self, miss: Any) -> None:
         self.missed += int(miss.nb)
@@ -308,7 +395,7 @@ class Inbox:
         self._sub.undeclare()
 
 
-def _source(sample: zenoh.Sample) -> tuple[tuple[str, int], int] | None:
+def _source(sample: zenoh.Sample) -> tuple[Source, int] | None:
     """((publisher zid, eid), sequence number) of a sample from a sequencing (advanced) publisher, else None."""
     info = sample.source_info
     if info is None:
@@ -316,11 +403,11 @@ def _source(sample: zenoh.Sample) -> tuple[tuple[str, int], int] | None:
     return (str(info.source_id.zid), int(info.source_id.eid)), int(info.source_sn)
 
 
-def in_source_order(samples: list[zenoh.Sample]) -> tuple[list[zenoh.Sample], dict[tuple[str, int], int]]:
+def in_source_order(samples: list[zenoh.Sample]) -> tuple[list[zenoh.Sample], dict[Source, int]]:
     """``samples`` with each publisher's sequence numbers once each, in order, and the publishers interleaved by age
     (the k-th newest of each together: the publishers of one stream publish once per block); samples of no
     sequencing publisher last, as they came. Also returns each publisher's last sequence number."""
-    runs: dict[tuple[str, int], dict[int, zenoh.Sample]] = {}
+    runs: dict[Source, dict[int, zenoh.Sample]] = {}
     unsequenced = []
     for s in samples:
         src = _source(s)
