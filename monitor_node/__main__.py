@@ -68,7 +68,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``twin-monitor``; returns the exit status."""
-    return node_cli.run_main("twin-monitor", build_parser(), _run, argv)
+    return node_cli.run_main("twin-monitor", build_parser(), _run, argv, catch_up_first=True)
 
 
 if __name__ == "__main__":

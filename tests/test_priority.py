@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from livehelp import free_port
 
 import monitor_node.__main__ as monitor_main
 import viz.__main__ as viz_main
@@ -132,3 +133,58 @@ def test_the_simulator_lowers_only_its_own_thread():
 
     with pytest.raises(ValueError, match="boom"):
         on_lowered_thread(fail, 10)
+
+
+def test_lower_all_lowers_the_threads_already_running_too():
+    """Unlike lower_thread, lower_all reaches a thread started before it (Zenoh's are) and the calling thread."""
+    out = run_code("import os, threading; from twin.service import priority; "
+                   "go = threading.Event(); ids = []; "
+                   "t = threading.Thread(target=lambda: (ids.append(threading.get_native_id()), go.wait())); "
+                   "t.start(); n = priority.lower_all(7); "
+                   "print(n, os.getpriority(os.PRIO_PROCESS, ids[0]), os.getpriority(os.PRIO_PROCESS, 0)); go.set()")
+    assert out == ["7", "7", "7"]
+    with pytest.raises(ValueError, match="outside 0..19"):
+        priority.lower_all(-1)
+
+
+CATCH_UP_CODE = """
+import os, threading, time
+
+from twin.service import priority, zenoh_io
+from twin.service.node import NodeRuntime
+
+port = {port}
+nice = lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+with zenoh_io.open_session(zenoh_io.router_options(port)) as r, \\
+        zenoh_io.open_session(zenoh_io.ZenohOptions(mode="client", connect=(f"tcp/127.0.0.1:{{port}}",))) as s:
+    pub = zenoh_io.advanced_publisher(s, "twin/state/b0", 500)
+    for k in range(300):
+        pub.put(str(k).encode())
+    time.sleep(0.3)
+    catch_up = priority.after_catch_up(7)
+    with NodeRuntime(s, "viz", "b0", lambda: b"{{}}", subscribes=("twin/state/b0",), cache_blocks=500) as rt:
+        inbox = rt.inbox("twin/state/b0")
+        before, got = nice(), []
+        while len(got) < 300 - priority.CAUGHT_UP_SAMPLES - 1:
+            got.append(int(inbox.get(timeout=5).payload.to_bytes()))
+        during = nice()
+        while len(got) < 300:
+            got.append(int(inbox.get(timeout=5).payload.to_bytes()))
+        tasks = sorted(os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir("/proc/self/task"))
+        print(before, during, nice(), catch_up.applied, got == list(range(300)), tasks[0], tasks[-1])
+    pub.undeclare()
+"""
+
+
+def test_a_background_node_recovers_its_history_at_normal_priority_then_lowers_every_thread():
+    """A node given nice 7 that recovers 300 cached samples stays at 0 while more than CAUGHT_UP_SAMPLES = 64 wait,
+    and has every thread (Zenoh's too) at 7 once it has read them all, in order."""
+    out = run_code(CATCH_UP_CODE.format(port=free_port()))
+    assert out == ["0", "0", "7", "True", "True", "7", "7"]
+
+
+def test_a_deferred_priority_applies_at_its_time_limit_without_a_catch_up():
+    out = run_code("import os, time; from twin.service import priority; "
+                   "c = priority.CatchUp(5, limit_s=0.2); a = os.getpriority(os.PRIO_PROCESS, 0); time.sleep(0.6); "
+                   "print(a, os.getpriority(os.PRIO_PROCESS, 0), c.applied)")
+    assert out == ["0", "5", "True"]

@@ -85,7 +85,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``twin-viz``; returns the exit status."""
-    return node_cli.run_main("twin-viz", build_parser(), _run, argv)
+    return node_cli.run_main("twin-viz", build_parser(), _run, argv, catch_up_first=True)
 
 
 if __name__ == "__main__":

@@ -60,7 +60,8 @@ RECORD_DRAW_RATE = 25.0
 RECORD_FLUSH = 0.25
 #: nice value twin up gives the recorder and the monitor (twin.service.priority): on a busy machine they yield the CPU
 #: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 30 s at 10 kHz
-#: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19
+#: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19. A
+#: restarted one takes it once it has caught up with its recovered history (twin.service.priority.CatchUp)
 BACKGROUND_NICE = 19
 #: whether twin up also runs them at Linux's SCHED_IDLE policy, which a waking thread of the latency path preempts
 #: at once (twin.service.priority; --background-idle). Off: with it on, tests/test_restarts.py's twin-up restart

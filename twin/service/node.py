@@ -15,6 +15,7 @@ go before its streams), also when the body raises.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
@@ -23,7 +24,7 @@ from types import TracebackType
 import zenoh
 
 from twin.errors import TwinError
-from twin.service import defaults, wire, zenoh_io
+from twin.service import defaults, priority, wire, zenoh_io
 from twin.service.auth import Authenticator
 
 #: samples a runtime's merged inboxes hold (each inbox alone holds zenoh_io.Inbox's default)
@@ -92,6 +93,7 @@ class NodeRuntime:
                 inbox.recover()
             for inbox in self._inboxes.values():
                 inbox.release()
+            self._lower_once_caught_up()
             for kind in self._publishes:
                 key_expr = wire.key(kind, self.bearing_id)
                 if self.advanced:
@@ -109,6 +111,28 @@ class NodeRuntime:
             stack.callback(queryable.undeclare)
             self._stack = stack.pop_all()
         return self
+
+    def _lower_once_caught_up(self) -> None:
+        """Take the process's deferred lower priority (priority.pending) once every mailbox is nearly empty."""
+        catch_up = priority.pending
+        if catch_up is None or catch_up.applied:
+            return
+        boxes = list({id(i.mailbox): i.mailbox for i in self._inboxes.values()}.values())
+        if not boxes:
+            catch_up.caught_up()
+            return
+        left = [len(boxes)]
+        lock = threading.Lock()
+
+        def one_caught_up() -> None:
+            with lock:
+                left[0] -= 1
+                done = left[0] == 0
+            if done:
+                catch_up.caught_up()
+
+        for box in boxes:
+            box.when_below(priority.CAUGHT_UP_SAMPLES, one_caught_up)
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> bool:

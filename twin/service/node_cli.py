@@ -197,15 +197,23 @@ def bearing_config(args: argparse.Namespace) -> BearingConfig:
 
 
 def run_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argparse.Namespace], int],
-             argv: Sequence[str] | None) -> int:
-    """Parse, set up logging, run ``body``; bad input is one line on stderr and exit status 2."""
+             argv: Sequence[str] | None, catch_up_first: bool = False) -> int:
+    """Parse, set up logging, run ``body``; bad input is one line on stderr and exit status 2. ``catch_up_first``: a
+    node that recovers history takes its ``--nice``/``--idle`` only once it has caught up (priority.CatchUp)."""
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {prog} %(levelname)s %(message)s")
-    if getattr(args, "nice", 0):
-        priority.lower(args.nice)  # before any thread starts: the node's threads inherit it
-    if getattr(args, "idle", False) and not priority.idle():
+    nice, idle = getattr(args, "nice", 0), getattr(args, "idle", False)
+    if idle and not hasattr(os, "SCHED_IDLE"):
         logging.getLogger("twin.node").warning("--idle: this platform has no SCHED_IDLE policy; ignored")
+        idle = False
+    if catch_up_first and (nice or idle):
+        priority.after_catch_up(nice, idle)
+    else:
+        if nice:
+            priority.lower(nice)  # before any thread starts: the node's threads inherit it
+        if idle:
+            priority.idle()
     watch_parent()
     try:
         return int(body(args) or 0)

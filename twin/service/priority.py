@@ -20,6 +20,10 @@ the latency path (a Zenoh thread in each process of each hop) may wait for it; a
 once. So a node may also run at ``SCHED_IDLE`` (``--idle``; ``twin up --background-idle`` gives it to the
 recorder and the monitor, off by default: a restarted recorder may then recover too late), and the simulator
 lowers only the thread that integrates (:func:`lower_thread`), not its Zenoh threads, which send its blocks.
+
+A node that recovers history on start (recorder, monitor, inference node) takes its lower priority only once it has
+caught up (:class:`CatchUp`): at nice 19 a restarted recorder drew its caches' history and its backlog so slowly that
+every BLOCK publisher behind it waited, until Zenoh closed links after 5 s and lost what they held.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 from pathlib import Path
 
 log = logging.getLogger("twin.node")
@@ -78,6 +83,85 @@ def lower_thread(nice: int) -> int:
     if nice > os.getpriority(os.PRIO_PROCESS, tid):
         os.setpriority(os.PRIO_PROCESS, tid, nice)
     return os.getpriority(os.PRIO_PROCESS, tid)
+
+
+#: the threads of this process (Linux)
+TASKS = Path("/proc/self/task")
+#: samples left in a background node's mailbox below which it has caught up with the history it recovered on start
+CAUGHT_UP_SAMPLES = 64
+#: s after which a deferred priority applies even if the node has not caught up
+CATCH_UP_LIMIT_S = 60.0
+
+
+def lower_all(nice: int, idle_policy: bool = False, tasks: Path = TASKS, autogroup: Path = AUTOGROUP) -> int:
+    """Lower every thread of this process, those already running (Zenoh's among them) too, to nice value ``nice``
+    (and, with ``idle_policy``, ``SCHED_IDLE``), and its session group's as :func:`lower` does; returns the calling
+    thread's nice value now."""
+    if not NICE_MIN <= nice <= NICE_MAX:
+        raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+    done: set[int] = set()
+    while True:  # again until no new thread: one not yet lowered may have started another meanwhile
+        try:
+            tids = {int(t.name) for t in tasks.iterdir()} - done
+        except OSError:  # no per-thread view (not Linux): the calling thread
+            tids = {threading.get_native_id()} - done
+        if not tids:
+            break
+        for tid in tids:
+            try:
+                if nice > os.getpriority(os.PRIO_PROCESS, tid):
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+                if idle_policy and hasattr(os, "SCHED_IDLE"):
+                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+            except ProcessLookupError:
+                pass  # the thread ended meanwhile
+        done |= tids
+    if nice:
+        lower(nice, autogroup)  # the calling thread again, and the session group
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+class CatchUp:
+    """A background node's lower priority, taken once it has caught up with its backlog.
+
+    A restarted recorder at nice 19 on the busy 2-core machine took its caches' history (about 230 MB at 10 kHz) and
+    then its backlog at the pace a nice-19 process gets; every BLOCK publisher behind it waited, and after 5 s Zenoh
+    closed links and lost what they queued (soak: 4 764 blocks lost). So a node given ``--nice``/``--idle`` runs at
+    normal priority until :meth:`caught_up` (its mailboxes hold at most :data:`CAUGHT_UP_SAMPLES`), or at the latest
+    :data:`CATCH_UP_LIMIT_S` after start, then lowers every thread with :func:`lower_all`."""
+
+    def __init__(self, nice: int, idle_policy: bool = False, limit_s: float = CATCH_UP_LIMIT_S):
+        if not NICE_MIN <= nice <= NICE_MAX:
+            raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+        self.nice, self.idle_policy = nice, idle_policy
+        self._lock = threading.Lock()
+        self.applied = False
+        self._started = time.monotonic()
+        self._timer = threading.Timer(limit_s, self.caught_up, kwargs={"why": f"after {limit_s:g} s"})
+        self._timer.daemon = True
+        self._timer.start()
+
+    def caught_up(self, why: str = "caught up") -> None:
+        """Take the lower priority now (once; later calls do nothing)."""
+        with self._lock:
+            if self.applied:
+                return
+            self.applied = True
+        self._timer.cancel()
+        n = lower_all(self.nice, self.idle_policy)
+        log.info("%s %.1f s after start: lowered to nice %d%s", why, time.monotonic() - self._started, n,
+                 " at SCHED_IDLE" if self.idle_policy else "")
+
+
+#: the process's pending :class:`CatchUp` (set by the node's command line, taken by its runtime), if any
+pending: CatchUp | None = None
+
+
+def after_catch_up(nice: int, idle_policy: bool = False) -> CatchUp:
+    """Make ``nice`` (and ``idle_policy``) this process's :data:`pending` priority, taken once it has caught up."""
+    global pending
+    pending = CatchUp(nice, idle_policy)
+    return pending
 
 
 def autogroup_nice(autogroup: Path = AUTOGROUP) -> int | None:

@@ -186,6 +186,12 @@ class Mailbox:
         self.capacity = int(capacity)
         self._items: deque[zenoh.Sample] = deque()
         self.lock = threading.Condition()
+        self._below: tuple[int, Callable[[], None]] | None = None
+
+    def when_below(self, level: int, callback: Callable[[], None]) -> None:
+        """Call ``callback`` once, from the reader's :meth:`get`, when at most ``level`` samples are left waiting."""
+        with self.lock:
+            self._below = (int(level), callback)
 
     def put(self, sample: zenoh.Sample, closed: Callable[[], bool]) -> None:
         """Append one sample; waits while the mailbox is full, but never once ``closed()`` is true."""
@@ -204,14 +210,18 @@ class Mailbox:
 
     def get(self, timeout: float) -> zenoh.Sample | None:
         """The oldest sample, or None after ``timeout`` seconds without one."""
+        sample, fire = None, None
         with self.lock:
             if not self._items and timeout > 0:
                 self.lock.wait_for(lambda: self._items, timeout=timeout)
-            if not self._items:
-                return None
-            sample = self._items.popleft()
-            self.lock.notify_all()  # room for a waiting put
-            return sample
+            if self._items:
+                sample = self._items.popleft()
+                self.lock.notify_all()  # room for a waiting put
+            if self._below is not None and len(self._items) <= self._below[0]:
+                fire, self._below = self._below[1], None
+        if fire is not None:
+            fire()
+        return sample
 
     def wake(self) -> None:
         """Let every waiting put look at its ``closed()`` again."""
@@ -381,6 +391,11 @@ class Inbox:
         self.missed += int(miss.nb)
         log.warning("%d sample(s) on %s lost for good (no longer in the publisher's cache)", miss.nb,
                     self._sub.key_expr)
+
+    @property
+    def mailbox(self) -> Mailbox:
+        """Where this inbox's samples wait (shared by the inboxes given one ``into``)."""
+        return self._box
 
     def get(self, timeout: float) -> zenoh.Sample | None:
         """Next sample, or None after ``timeout`` seconds without one."""
