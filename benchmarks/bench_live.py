@@ -13,7 +13,9 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
   elapsed; flat means the twin keeps up, a positive slope means it falls behind;
 * CPU use of each node process (share of one core) during the run;
 * the recording's growth: its size over the stream seconds it covers (MB per stream second);
-* the load average (1 min) before and after the run.
+* the load average (1 min) before and after the run;
+* CPU steal (time the hypervisor gave other guests) over the run, its worst half second, and its rate around the
+  worst latency: a stall of the whole machine shows there, not in the twin's own figures.
 
 ``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
 ``--profile-seconds`` once the stream runs, writes its raw stacks to ``DIR/<node>.txt`` and prints each
@@ -38,7 +40,7 @@ from typing import Any
 import numpy as np
 import orjson
 import zenoh
-from procs import cpu_seconds, node_pids
+from procs import cpu_seconds, node_pids, steal_seconds
 
 from twin.service import defaults, wire
 
@@ -151,6 +153,7 @@ def main() -> None:
     # half a core at 10 kHz, which the twin's own nodes then lacked (the latencies measured the benchmark)
     state_seen: list[tuple[float, bytes]] = []  # (wall time received, header bytes) of each state block
     loads_seen: list[tuple[float, bytes]] = []  # the same for roller_loads
+    steal: list[tuple[float, float]] = []  # (wall time, CPU steal s since boot) at every poll
     cpu0: dict[str, tuple[float, float]] = {}
     cpu1: dict[str, tuple[float, float]] = {}
     profiles: dict[str, subprocess.Popen] = {}
@@ -160,6 +163,7 @@ def main() -> None:
                     (time.time(), smp.payload.to_bytes()[:HEADER_BYTES])))
                 for kind, seen in (("state", state_seen), ("roller_loads", loads_seen))]
         while proc.poll() is None:
+            steal.append((time.time(), steal_seconds()))
             n_loads = len(loads_seen)
             if n_loads and not cpu0 and n_loads * args.block / args.sample_rate > 2.0:
                 pids = node_pids(proc.pid)
@@ -231,6 +235,15 @@ def main() -> None:
         print(f"recording: {size:.1f} MB in {len(files)} segment(s) for {t[-1]:.1f} s of stream: "
               f"{size / t[-1]:.2f} MB per stream second")
     print(f"load average (1 min): {load_before:.2f} before, {load_after:.2f} after ({os.cpu_count()} cores)")
+    if len(steal) > 2 and len(lat):
+        st = np.array(steal)
+        rate = np.diff(st[:, 1]) / np.diff(st[:, 0])  # CPUs' worth of steal between two polls
+        k = int(np.argmax(rate))
+        worst = [w for q, w, _ in arrivals if q in sent][int(np.argmax(lat))]
+        at = int(np.clip(np.searchsorted(st[:, 0], worst) - 1, 0, len(rate) - 1))
+        print(f"CPU steal (the hypervisor's other guests): {st[-1, 1] - st[0, 1]:.2f} CPU s over the run; worst "
+              f"{POLL_S:g} s: {rate[k] * 100:.0f} % of a CPU at {st[k, 0] - st[0, 0]:.0f} s; around the worst "
+              f"latency ({worst - st[0, 0]:.0f} s): {rate[at] * 100:.0f} %")
     print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
     for k in profiles:
         f = args.profile / f"{k}.txt"

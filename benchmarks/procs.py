@@ -18,6 +18,13 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def steal_seconds() -> float:
+    """CPU time the hypervisor gave other guests while this machine's CPUs wanted it, summed over the CPUs, s since
+    boot (``steal`` in /proc/stat; 0 where the kernel does not count it)."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+
+
 def node_pids(parent: int) -> dict[str, int]:
     """The node processes started by ``twin up`` (children of ``parent``), by node name."""
     out = {}
