@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from types import SimpleNamespace
 
 from livehelp import free_port, router, session
@@ -60,47 +62,54 @@ def test_recovered_history_is_delivered_once_per_sequence_number_in_order_with_p
     assert last == {("a", 1): 4, ("b", 1): 11}
 
 
+@contextlib.contextmanager
+def _streaming(pubs: list) -> Iterator[list[int]]:
+    """Every publisher puts the running count (the same number on each) about 400 times a second until the block
+    ends, after 0.5 s of stream; yields the count (a one-element list)."""
+    stop, count = threading.Event(), [0]
+
+    def stream() -> None:
+        while not stop.is_set():
+            for p in pubs:
+                p.put(str(count[0]).encode())
+            count[0] += 1
+            time.sleep(0.0025)
+
+    th = threading.Thread(target=stream, daemon=True)
+    th.start()
+    try:
+        time.sleep(0.5)
+        yield count
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        for p in pubs:
+            p.undeclare()
+
+
 def test_a_restarted_subscriber_gets_the_cached_samples_then_the_live_ones_each_once_in_order():
     """Two advanced publishers stream at about 400 Hz with a 40-sample cache; an inbox with history opened five times
     mid-stream reads, per key, one unbroken run that starts in the cache (about 40 samples before it opened)."""
     port, cache = free_port(), 40
     ep = f"tcp/127.0.0.1:{port}"
     keys = ("test/a/b0", "test/b/b0")
-    stop, count = threading.Event(), [0]
-    with router(port), session(ep) as s_pub, session(ep) as s_sub:
-        pubs = [zenoh_io.advanced_publisher(s_pub, k, cache) for k in keys]
-
-        def stream() -> None:
-            while not stop.is_set():
-                for p in pubs:
-                    p.put(str(count[0]).encode())
-                count[0] += 1
-                time.sleep(0.0025)
-
-        th = threading.Thread(target=stream, daemon=True)
-        th.start()
-        try:
-            time.sleep(0.5)
-            for _ in range(5):
-                before = count[0]
-                inbox = zenoh_io.Inbox(s_sub, "test/*/b0", history=cache)
-                after = count[0]
-                got: dict[str, list[int]] = {k: [] for k in keys}
-                t_end = time.monotonic() + 0.5
-                while time.monotonic() < t_end:
-                    s = inbox.get(timeout=0.05)
-                    if s is not None:
-                        got[str(s.key_expr)].append(int(s.payload.to_bytes()))
-                inbox.close()
-                for k, seq in got.items():
-                    assert seq == list(range(seq[0], seq[0] + len(seq))), f"{k}: not one unbroken run: {seq}"
-                    assert before - cache - 1 <= seq[0] <= after - cache + 2, (k, before, after, seq[:3])
-                    assert seq[-1] >= after  # and the live stream behind it
-        finally:
-            stop.set()
-            th.join(timeout=5)
-            for p in pubs:
-                p.undeclare()
+    with router(port), session(ep) as s_pub, session(ep) as s_sub, \
+            _streaming([zenoh_io.advanced_publisher(s_pub, k, cache) for k in keys]) as count:
+        for _ in range(5):
+            before = count[0]
+            inbox = zenoh_io.Inbox(s_sub, "test/*/b0", history=cache)
+            after = count[0]
+            got: dict[str, list[int]] = {k: [] for k in keys}
+            t_end = time.monotonic() + 0.5
+            while time.monotonic() < t_end:
+                s = inbox.get(timeout=0.05)
+                if s is not None:
+                    got[str(s.key_expr)].append(int(s.payload.to_bytes()))
+            inbox.close()
+            for k, seq in got.items():
+                assert seq == list(range(seq[0], seq[0] + len(seq))), f"{k}: not one unbroken run: {seq}"
+                assert before - cache - 1 <= seq[0] <= after - cache + 2, (k, before, after, seq[:3])
+                assert seq[-1] >= after  # and the live stream behind it
 
 
 class _CutInbox(zenoh_io.Inbox):
@@ -134,32 +143,16 @@ def test_a_history_answer_cut_short_is_completed_by_sequence_number_or_its_loss_
     cut less the few samples that also came live)."""
     port, cache = free_port(), 60
     ep = f"tcp/127.0.0.1:{port}"
-    stop, count = threading.Event(), [0]
-    with router(port), session(ep) as s_pub, session(ep) as s_sub:
-        pub = zenoh_io.advanced_publisher(s_pub, "test/a/b0", cache)
-
-        def stream() -> None:
-            while not stop.is_set():
-                pub.put(str(count[0]).encode())
-                count[0] += 1
-                time.sleep(0.0025)
-
-        th = threading.Thread(target=stream, daemon=True)
-        th.start()
-        try:
-            time.sleep(0.5)
-            for refetch in (True, False):
-                before = count[0]
-                inbox = type("Cut", (_CutInbox,), {"refetch": refetch})(s_sub, "test/a/b0", history=cache)
-                seq = _read_runs(inbox, 0.5)
-                inbox.close()
-                assert before - cache - 1 <= seq[0] <= before - cache + 30, (before, seq[:3])
-                jumps = [(a, b) for a, b in zip(seq, seq[1:], strict=False) if b != a + 1]
-                if refetch:
-                    assert jumps == [] and inbox.missed == 0, jumps
-                else:
-                    assert len(jumps) == 1 and jumps[0][1] - jumps[0][0] - 1 == inbox.missed >= _CutInbox.cut - 5, jumps
-        finally:
-            stop.set()
-            th.join(timeout=5)
-            pub.undeclare()
+    with router(port), session(ep) as s_pub, session(ep) as s_sub, \
+            _streaming([zenoh_io.advanced_publisher(s_pub, "test/a/b0", cache)]) as count:
+        for refetch in (True, False):
+            before = count[0]
+            inbox = type("Cut", (_CutInbox,), {"refetch": refetch})(s_sub, "test/a/b0", history=cache)
+            seq = _read_runs(inbox, 0.5)
+            inbox.close()
+            assert before - cache - 1 <= seq[0] <= before - cache + 30, (before, seq[:3])
+            jumps = [(a, b) for a, b in zip(seq, seq[1:], strict=False) if b != a + 1]
+            if refetch:
+                assert jumps == [] and inbox.missed == 0, jumps
+            else:
+                assert len(jumps) == 1 and jumps[0][1] - jumps[0][0] - 1 == inbox.missed >= _CutInbox.cut - 5, jumps
