@@ -64,10 +64,10 @@ RECORD_FLUSH = 0.25
 #: restarted one takes it once it has caught up with its recovered history (twin.service.priority.CatchUp)
 BACKGROUND_NICE = 19
 #: whether twin up also runs them at Linux's SCHED_IDLE policy, which a waking thread of the latency path preempts
-#: at once (twin.service.priority; --background-idle). Off: with it on, tests/test_restarts.py's twin-up restart
-#: test lost 123-136 of 360 blocks in 2 of 4 full test runs (passing alone 4 of 4); a restarted recorder at
-#: SCHED_IDLE behind an inference node re-answering its backlog is the likely cause, not proven. With it on the
-#: 10 kHz p99 was 11.2 ms over 10 minutes (README, performance)
+#: at once (twin.service.priority; --background-idle). Off: its restart losses (tests/test_restarts.py lost 123-136
+#: of 360 blocks in 2 of 4 full runs) were zenoh.ext's history race, fixed by zenoh_io.Inbox (bench_restarts
+#: --background-idle: 0 of 4 runs lost blocks), but its one 600 s run at the defaults gave p99 11.2 ms (README,
+#: performance)
 BACKGROUND_IDLE = False
 #: nice value of the simulator's integrating thread (its Zenoh threads keep the process's): the next block's
 #: integration yields to the inference node and the transport of the block just published
