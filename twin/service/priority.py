@@ -18,7 +18,7 @@ processes burn both cores): p99 1.7 ms with the cores free, 7.4 ms with the two 
 ``SCHED_IDLE``. Linux does not preempt a running nice-19 task the moment a nice-0 thread wakes, so every wake-up on
 the latency path (a Zenoh thread in each process of each hop) may wait for it; an idle-policy task is preempted at
 once. So a node may also run at ``SCHED_IDLE`` (``--idle``; ``twin up --background-idle`` gives it to the
-recorder and the monitor, off by default: a restarted recorder may then recover too late), and the simulator
+recorder and the monitor, off by default: see defaults.BACKGROUND_IDLE), and the simulator
 lowers only the thread that integrates (:func:`lower_thread`), not its Zenoh threads, which send its blocks.
 
 A node that recovers history on start (recorder, monitor, inference node) takes its lower priority only once it has
