@@ -42,12 +42,16 @@ NICE_MIN, NICE_MAX = 0, 19
 AUTOGROUP = Path("/proc/self/autogroup")
 
 
+def _check(nice: int) -> None:
+    if not NICE_MIN <= nice <= NICE_MAX:
+        raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+
+
 def lower(nice: int, autogroup: Path = AUTOGROUP) -> int:
     """Lower this process's CPU priority to nice value ``nice`` (call it before the node starts its threads, which
     inherit it), and its session group's where the kernel has one and this process leads the session; returns the
     nice value now in effect."""
-    if not NICE_MIN <= nice <= NICE_MAX:
-        raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+    _check(nice)
     if nice == 0:
         return os.getpriority(os.PRIO_PROCESS, 0)
     current = os.getpriority(os.PRIO_PROCESS, 0)
@@ -77,8 +81,7 @@ def lower_thread(nice: int) -> int:
     """Lower only the calling thread to nice value ``nice`` (Linux keeps a nice value per thread; the threads already
     started, Zenoh's among them, keep theirs, and the threads it starts later inherit it); returns the value now in
     effect."""
-    if not NICE_MIN <= nice <= NICE_MAX:
-        raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+    _check(nice)
     tid = threading.get_native_id()
     if nice > os.getpriority(os.PRIO_PROCESS, tid):
         os.setpriority(os.PRIO_PROCESS, tid, nice)
@@ -97,8 +100,7 @@ def lower_all(nice: int, idle_policy: bool = False, tasks: Path = TASKS, autogro
     """Lower every thread of this process, those already running (Zenoh's among them) too, to nice value ``nice``
     (and, with ``idle_policy``, ``SCHED_IDLE``), and its session group's as :func:`lower` does; returns the calling
     thread's nice value now."""
-    if not NICE_MIN <= nice <= NICE_MAX:
-        raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+    _check(nice)
     done: set[int] = set()
     while True:  # again until no new thread: one not yet lowered may have started another meanwhile
         try:
@@ -116,8 +118,7 @@ def lower_all(nice: int, idle_policy: bool = False, tasks: Path = TASKS, autogro
             except ProcessLookupError:
                 pass  # the thread ended meanwhile
         done |= tids
-    if nice:
-        lower(nice, autogroup)  # the calling thread again, and the session group
+    lower(nice, autogroup)  # the session group (a no-op at nice 0)
     return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
 
@@ -131,8 +132,7 @@ class CatchUp:
     :data:`CATCH_UP_LIMIT_S` after start, then lowers every thread with :func:`lower_all`."""
 
     def __init__(self, nice: int, idle_policy: bool = False, limit_s: float = CATCH_UP_LIMIT_S):
-        if not NICE_MIN <= nice <= NICE_MAX:
-            raise ValueError(f"nice value {nice} is outside {NICE_MIN}..{NICE_MAX}")
+        _check(nice)
         self.nice, self.idle_policy = nice, idle_policy
         self._lock = threading.Lock()
         self.applied = False

@@ -273,12 +273,12 @@ class Inbox:
             self._sub = session.declare_subscriber(key_expr, self._put)
         else:
             self._held = []
-            self._history = max(1, int(history))
+            history = max(1, int(history))
             self._sub = zext.declare_advanced_subscriber(session, key_expr, self._put,
                                                          recovery=zext.RecoveryConfig(heartbeat=True),
                                                          subscriber_detection=True)
             self._miss = self._sub.sample_miss_listener(self._on_miss)
-            self._query = self._ask(f"{key_expr}/{HISTORY_SUFFIX}?_max={self._history}", self._history)
+            self._query = self._ask(f"{key_expr}/{HISTORY_SUFFIX}?_max={history}", history)
             if start:
                 self.recover()
                 self.release()
@@ -360,10 +360,10 @@ class Inbox:
                    for src, (a, b, key) in gaps.items()}
         for src, q in queries.items():
             a, b, key = gaps[src]
-            fetched = [r for r in self._collect(q) if (rs := _source(r)) is not None and rs[0] == src
-                       and a <= rs[1] <= b]
-            replies += fetched
-            got = len({_source(r)[1] for r in fetched})
+            fetched = {rs[1]: r for r in self._collect(q) if (rs := _source(r)) is not None and rs[0] == src
+                       and a <= rs[1] <= b}  # by sequence number
+            replies += fetched.values()
+            got = len(fetched)
             log.warning("%s: the history ended %d sample(s) before the live stream; %d fetched again by sequence "
                         "number", key, b - a + 1, got)
             if got < b - a + 1:
