@@ -204,7 +204,8 @@ def main() -> None:
         except (ValueError, KeyError) as exc:
             bad.append(f"roller_loads: {exc}")
     out = proc.stdout.read() if proc.stdout else ""
-    lat = np.array([w - sent[q] for q, w, _ in arrivals if q in sent]) * 1e3
+    answered_at = np.array([w for q, w, _ in arrivals if q in sent])  # wall time of each timed roller_loads
+    lat = (answered_at - np.array([sent[q] for q, _, _ in arrivals if q in sent])) * 1e3
     seqs = [q for q, _, _ in arrivals]
     w = np.array([a[1] for a in arrivals])
     t = np.array([a[2] for a in arrivals])
@@ -239,7 +240,7 @@ def main() -> None:
         st = np.array(steal)
         rate = np.diff(st[:, 1]) / np.diff(st[:, 0])  # CPUs' worth of steal between two polls
         k = int(np.argmax(rate))
-        worst = [w for q, w, _ in arrivals if q in sent][int(np.argmax(lat))]
+        worst = answered_at[int(np.argmax(lat))]
         at = int(np.clip(np.searchsorted(st[:, 0], worst) - 1, 0, len(rate) - 1))
         print(f"CPU steal (the hypervisor's other guests): {st[-1, 1] - st[0, 1]:.2f} CPU s over the run; worst "
               f"{POLL_S:g} s: {rate[k] * 100:.0f} % of a CPU at {st[k, 0] - st[0, 0]:.0f} s; around the worst "
