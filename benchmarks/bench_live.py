@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_live.py [--sample-rate HZ] [--block N] [--speed-rpm RPM] [--duration S]
                                               [--port P] [--payload json|binary] [--model MODEL]
                                               [--background-idle] [--profile DIR [--profile-seconds S]]
+                                              [--save FILE.npz]
 
 Runs ``twin up`` as processes (router + four nodes) and listens as an outside Zenoh client on
 ``twin/state/<id>`` and ``twin/roller_loads/<id>``. It reports
@@ -20,6 +21,10 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
 ``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
 ``--profile-seconds`` once the stream runs, writes its raw stacks to ``DIR/<node>.txt`` and prints each
 node's top functions by own time (share of one core; idle threads and waits, :data:`WAITS`, left out).
+
+``--save FILE.npz`` keeps the per-block timings for a look at where the tail lies (wall times in s since the epoch):
+``seq``, ``sent`` and ``answered`` of each timed roller_loads, ``state_seq``, ``state_sent`` and ``state_arrived`` of
+each state block, and ``steal`` (wall time, CPU steal s since boot) at every poll.
 
 Defaults are the defaults of ``twin up`` (the stream of ``twin.service.defaults``, the shaft at 3000 rpm).
 """
@@ -138,6 +143,7 @@ def main() -> None:
                     help="twin up --background-idle: the recorder and the monitor at SCHED_IDLE too")
     ap.add_argument("--profile", type=Path, default=None, metavar="DIR", help="py-spy every node into DIR")
     ap.add_argument("--profile-seconds", type=float, default=20.0, metavar="S")
+    ap.add_argument("--save", type=Path, default=None, metavar="FILE.npz", help="write the per-block timings here")
     args = ap.parse_args()
     ep = f"tcp/127.0.0.1:{args.port}"
     cmd = [sys.executable, "-m", "twin.cli", "up", "--port", str(args.port), "--duration", str(args.duration),
@@ -189,11 +195,13 @@ def main() -> None:
     bad: list[str] = []  # payloads this client could not decode
     sent: dict[int, float] = {}
     state_lat: list[float] = []  # s from a state block's sent stamp to its arrival at this client (transport)
+    state_rows: list[tuple[int, float, float]] = []  # seq, sent, received of each state block
     for now, head in state_seen:
         try:
             doc = header(head)
             sent[doc["seq"]] = doc["sent"]
             state_lat.append(now - doc["sent"])
+            state_rows.append((doc["seq"], doc["sent"], now))
         except (ValueError, KeyError) as exc:
             bad.append(f"state: {exc}")
     arrivals: list[tuple[int, float, float]] = []  # seq, wall time received, simulated end time
@@ -212,6 +220,12 @@ def main() -> None:
     lag = (w - w[0]) - (t - t[0])
     slope = np.polyfit(t, lag, 1)[0] * 1e3 if len(t) > 2 else float("nan")
     load_after = os.getloadavg()[0]
+    if args.save is not None:
+        timed = [q for q, _, _ in arrivals if q in sent]
+        srow = np.array(state_rows).reshape(-1, 3)
+        np.savez(args.save, seq=np.array(timed, dtype=np.int64), sent=np.array([sent[q] for q in timed]),
+                 answered=answered_at, state_seq=srow[:, 0].astype(np.int64), state_sent=srow[:, 1],
+                 state_arrived=srow[:, 2], steal=np.array(steal).reshape(-1, 2))
     print(f"twin up at {args.sample_rate:g} Hz, blocks of {args.block} ({args.sample_rate / args.block:g} msg/s), "
           f"{args.speed_rpm:g} rpm, {args.duration:g} s, {args.state_payload} state / {args.payload} prediction "
           f"payloads, model {args.model}{', background idle' if args.background_idle else ''}; "

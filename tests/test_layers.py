@@ -30,7 +30,7 @@ ALLOWED_THIRD_PARTY = {
     "physics": {"numpy", "scipy", "numba", "llvmlite"},
     "monitor": {"numpy", "scipy"},
     "learn": {"numpy", "scipy", "torch", "safetensors", "tqdm", "numba", "llvmlite"},
-    "service": {"numpy", "zenoh", "orjson"},
+    "service": {"numpy", "zenoh", "orjson", "simdjson"},
     "cli": {"tqdm"},
 }
 #: light modules of other layers the CLI may import at module level (constants and typed configuration)

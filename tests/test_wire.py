@@ -308,6 +308,86 @@ def test_wrong_roller_count_in_loads(messages):
         wire.decode(mutate(messages["ring_forces"], model=""), kind="ring_forces")
 
 
+def _outcome(payload: bytes, kind: str) -> tuple:
+    """What decode makes of ``payload``: ("rejected", reason) or ("accepted", header, arrays as bytes and shapes)."""
+    try:
+        m = wire.decode(payload, kind=kind)
+    except wire.WireError as exc:
+        return ("rejected", exc.reason)
+    return ("accepted", m.bearing_id, m.stream, m.seq, m.t0, m.dt, m.model, m.sent,
+            {k: (a.shape, a.dtype.str, a.tobytes()) for k, a in m.arrays.items()})
+
+
+def _exact(payload: bytes, kind: str, monkeypatch) -> tuple:
+    """:func:`_outcome` with the simdjson path switched off: orjson alone, the reference."""
+    with monkeypatch.context() as mp:
+        mp.setattr(wire, "_parse_numeric", lambda payload: None)
+        return _outcome(payload, kind)
+
+
+@pytest.mark.parametrize("kind", wire.KINDS)
+def test_json_arrays_are_parsed_by_simdjson_bit_for_bit(messages, kind, monkeypatch):
+    """A JSON block's arrays come from the simdjson path (not the orjson fallback), equal to orjson's to the bit,
+    whether written by the encoder, indented by the stdlib or with integers."""
+    doc = orjson.loads(wire.encode(messages[kind]))
+    name = next(iter(wire.ARRAYS[kind]))
+    ints = {**doc, name: np.round(np.array(doc[name]) * 1e6).astype(int).tolist()}
+    for payload in (wire.encode(messages[kind]), json.dumps(doc, indent=1).encode(), json.dumps(ints).encode()):
+        fast = wire._parse_numeric(payload)
+        assert fast is not None and list(fast) == list(orjson.loads(payload))
+        for k in wire.ARRAYS[kind]:
+            assert isinstance(fast[k], np.ndarray) and fast[k].flags.writeable
+            assert fast[k].tobytes() == np.array(orjson.loads(payload)[k], dtype=np.float64).tobytes()
+        assert _outcome(payload, kind) == _exact(payload, kind, monkeypatch)
+        assert _outcome(payload, kind)[0] == "accepted"
+
+
+def test_json_fast_path_leaves_ragged_and_odd_arrays_to_the_exact_parser(messages, monkeypatch):
+    """What simdjson's flattening would hide (ragged rows of the right total, mixed depths) or cannot read (null,
+    booleans, strings, huge numbers, duplicate or hidden keys) goes to orjson, with the same reasons as before."""
+    m = messages["roller_loads"]
+    rows = np.array(m["roller_loads"]).tolist()
+    ragged = [rows[0][:-1], rows[1] + [0.0], *rows[2:]]  # 14 and 16 rollers: the right count of numbers
+    deep = [[*rows[0][:-1], [rows[0][-1]]], *rows[1:]]  # the same numbers, one nested a level deeper
+    text = wire.encode(m)
+    cases = {
+        "bad_shape": [mutate(m, roller_loads=ragged), mutate(m, roller_loads=deep),
+                      mutate(m, contact_forces=[[[1.0, 2.0, 3.0], [4.0]] * 7 + [[5.0, 6.0]]] * N)],
+        "non_finite": [mutate(m, roller_loads=[[None] * 15] * N),
+                       text.replace(b'"roller_loads":[[0.0,', b'"roller_loads":[[1e400,')],
+        "bad_field": [mutate(m, roller_loads=[[True] * 15] * N), mutate(m, roller_loads=[["1"] * 15] * N),
+                      mutate(m, model={"roller_loads": rows}), text[:-1] + b',"x\\"roller_loads":[]}'],
+        "malformed_json": [text[:-1] + b',"roller_loads":[[0.0]]'],
+    }
+    duplicate = text[:-1] + b',"roller_loads":' + orjson.dumps(rows) + b"}"  # orjson keeps the last: a valid block
+    for reason, payloads in cases.items():
+        for payload in payloads:
+            assert wire._parse_numeric(payload) is None
+            assert _exact(payload, "roller_loads", monkeypatch) == ("rejected", reason)
+            assert _outcome(payload, "roller_loads") == ("rejected", reason), payload[-120:]
+    assert wire._parse_numeric(duplicate) is None
+    assert _outcome(duplicate, "roller_loads") == _exact(duplicate, "roller_loads", monkeypatch)
+
+
+def test_json_fast_path_decides_as_the_exact_parser_on_corrupted_payloads(messages, monkeypatch):
+    """3 000 payloads with one to three bytes changed into JSON's structural and number characters: decode with the
+    simdjson path gives what orjson alone gives, the same reason or the same values to the bit."""
+    rng = np.random.default_rng(7)
+    chars = np.frombuffer(b'[],0123456789.-eE" :n{}', dtype=np.uint8)
+    seen: set[str] = set()
+    for kind in ("roller_loads", "state"):
+        base = np.frombuffer(wire.encode(messages[kind]), dtype=np.uint8)
+        for _ in range(1500):
+            b = base.copy()
+            at = rng.integers(0, len(b), size=rng.integers(1, 4))
+            b[at] = rng.choice(chars, size=len(at))
+            payload = b.tobytes()
+            got = _outcome(payload, kind)
+            assert got == _exact(payload, kind, monkeypatch), payload
+            seen.add(got[0] if got[0] == "accepted" else got[1])
+    assert {"accepted", "malformed_json", "bad_shape"} <= seen
+
+
 def test_encode_refuses_bad_messages(messages):
     """The sender validates too: non-finite, misshapen and oversized messages are never sent."""
     st = messages["state"]

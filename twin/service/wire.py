@@ -81,7 +81,10 @@ default for everything published, so outside clients need nothing but a JSON par
 Decoding never trusts the sender: a bad payload raises :class:`WireError` whose ``reason`` names
 the class of fault, so a node can count rejects per reason and carry on (counting and sequence
 tracking live in :mod:`twin.service.stream`; the JSON Schema files in ``twin/schemas/`` are
-generated from this module by :mod:`twin.service.schemas`).
+generated from this module by :mod:`twin.service.schemas`). A JSON block's arrays are read by simdjson
+straight into float64 arrays, each checked against its own text for a rectangular shape; whatever that
+path does not decide alone (ragged or odd arrays, duplicate keys, numbers out of range, bad JSON) is
+parsed again by orjson, which decides and words the error, so a payload gets the same answer either way.
 """
 
 from __future__ import annotations
@@ -96,6 +99,7 @@ from typing import Any
 
 import numpy as np
 import orjson
+import simdjson
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
@@ -583,11 +587,77 @@ def _parse_binary(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
     return doc
 
 
-def _parse(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:
+#: the bytes a JSON array of numbers holds besides its brackets and commas: the numbers' characters and whitespace
+_NUMBER_TEXT = b"0123456789.eE+- \t\n\r"
+
+
+@functools.lru_cache(maxsize=64)
+def _skeleton(shape: tuple[int, ...]) -> bytes:
+    """The brackets and commas of a rectangular JSON array of ``shape``, without numbers or whitespace."""
+    if len(shape) == 1:
+        return b"[" + b"," * max(shape[0] - 1, 0) + b"]"
+    return b"[" + b",".join([_skeleton(shape[1:])] * shape[0]) + b"]"
+
+
+def _numeric_array(payload: bytes, key: str, value: simdjson.Array) -> np.ndarray | None:
+    """``value`` (the top-level ``key`` of ``payload``) as a float64 array, or None unless it is a rectangular
+    array of numbers: its flat values come from simdjson, its shape from the first element at each depth, and
+    its text, less the numbers, must be exactly the brackets and commas of that shape (so ragged or mixed-depth
+    nesting, strings, null and booleans are None)."""
+    shape = []
+    el: Any = value
+    while isinstance(el, simdjson.Array):
+        shape.append(len(el))
+        if not shape[-1]:
+            break
+        el = el[0]
+    flat = np.frombuffer(value.as_buffer(of_type="d"), dtype=np.float64)
+    marker = orjson.dumps(key) + b":"
+    if flat.size != math.prod(shape) or payload.count(marker) != 1:  # one occurrence: the top-level key itself
+        return None
+    start = payload.index(marker) + len(marker)
+    if not payload[start:].translate(None, _NUMBER_TEXT).startswith(_skeleton(tuple(shape))):
+        return None
+    return flat.reshape(shape).copy()
+
+
+def _parse_numeric(payload: bytes) -> dict[str, Any] | None:
+    """The JSON object of ``payload`` with every array already a float64 ndarray, parsed by simdjson (a block's
+    arrays several times faster than orjson's lists turned into arrays); None where this path does not decide
+    alone (not an object, a duplicate key, a nested object, an array that is not rectangular numbers, a number
+    out of range): then :func:`_parse` decides and words the error."""
+    try:
+        doc = simdjson.Parser().parse(payload)  # a parser per call (0.5 us): no state shared between threads
+        if not isinstance(doc, simdjson.Object):
+            return None
+        keys = list(doc.keys())
+        if len(set(keys)) != len(keys):
+            return None
+        out: dict[str, Any] = {}
+        for k in keys:
+            v = doc[k]
+            if isinstance(v, simdjson.Array):
+                v = _numeric_array(payload, k, v)
+                if v is None:
+                    return None
+            elif isinstance(v, simdjson.Object):
+                return None
+            out[k] = v
+        return out
+    except (ValueError, TypeError, KeyError, IndexError):  # simdjson's parse, number and type errors
+        return None
+
+
+def _parse(payload: bytes | bytearray | memoryview | str, numeric: bool = False) -> dict[str, Any]:
+    """The JSON object of ``payload`` (``numeric``: with its arrays as float64 ndarrays where that is quicker)."""
     if isinstance(payload, str):
         payload = payload.encode()
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise WireError("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+    if numeric:
+        doc = _parse_numeric(bytes(payload))
+        if doc is not None:
+            return doc
     try:
         doc = orjson.loads(payload)
     except orjson.JSONDecodeError as exc:
@@ -609,7 +679,7 @@ def decode(payload: bytes | bytearray | memoryview | str, *, kind: str | None = 
     period), when given, must match the receiver's configuration; ``max_n`` is the receiver's block limit
     (see :func:`validate`). JSON and binary payloads (:func:`is_binary`) are both accepted.
     """
-    doc = _parse_binary(payload) if is_binary(payload) else _parse(payload)
+    doc = _parse_binary(payload) if is_binary(payload) else _parse(payload, numeric=True)
     schema = doc.get("schema")
     got_kind = _KIND_OF_SCHEMA.get(schema) if isinstance(schema, str) else None
     if got_kind is None:
