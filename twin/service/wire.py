@@ -589,6 +589,9 @@ def _parse_binary(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
 
 #: the bytes a JSON array of numbers holds besides its brackets and commas: the numbers' characters and whitespace
 _NUMBER_TEXT = b"0123456789.eE+- \t\n\r"
+#: bytes of array text read per number to find its brackets and commas: the longest float64 in JSON
+#: ("-2.2250738585072014e-308") and a space
+_NUMBER_BYTES = 25
 
 
 @functools.lru_cache(maxsize=64)
@@ -613,10 +616,15 @@ def _numeric_array(payload: bytes, key: str, value: simdjson.Array) -> np.ndarra
         el = el[0]
     flat = np.frombuffer(value.as_buffer(of_type="d"), dtype=np.float64)
     marker = orjson.dumps(key) + b":"
-    if flat.size != math.prod(shape) or payload.count(marker) != 1:  # one occurrence: the top-level key itself
+    at = payload.find(marker)
+    if flat.size != math.prod(shape) or at < 0 or payload.find(marker, at + 1) >= 0:  # once: the key itself
         return None
-    start = payload.index(marker) + len(marker)
-    if not payload[start:].translate(None, _NUMBER_TEXT).startswith(_skeleton(tuple(shape))):
+    start = at + len(marker)
+    skeleton = _skeleton(tuple(shape))
+    text = payload[start:start + len(skeleton) + _NUMBER_BYTES * flat.size].translate(None, _NUMBER_TEXT)
+    if len(text) < len(skeleton):  # more whitespace than a number's worth per number: the whole rest
+        text = payload[start:].translate(None, _NUMBER_TEXT)
+    if not text.startswith(skeleton):
         return None
     return flat.reshape(shape).copy()
 
