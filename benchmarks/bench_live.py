@@ -12,7 +12,8 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
   moment the simulator published it), p50 / p99 / max;
 * lag over time: wall-clock time elapsed at each roller_loads arrival minus simulated time
   elapsed; flat means the twin keeps up, a positive slope means it falls behind;
-* CPU use of each node process (share of one core) during the run;
+* CPU use of each node process, the router (``twin up``'s own process) and this client (share of one core)
+  during the run;
 * the recording's growth: its size over the stream seconds it covers (MB per stream second);
 * the load average (1 min) before and after the run;
 * CPU steal (time the hypervisor gave other guests) over the run, its worst half second, and its rate around the
@@ -45,7 +46,7 @@ from typing import Any
 import numpy as np
 import orjson
 import zenoh
-from procs import cpu_seconds, node_pids, steal_seconds
+from procs import NODES, cpu_seconds, node_pids, steal_seconds
 
 from twin.service import defaults, wire
 
@@ -172,10 +173,12 @@ def main() -> None:
             steal.append((time.time(), steal_seconds()))
             n_loads = len(loads_seen)
             if n_loads and not cpu0 and n_loads * args.block / args.sample_rate > 2.0:
-                pids = node_pids(proc.pid)
+                # twin up's own process is the router (and the supervisor); this client is the outside subscriber
+                pids = {**node_pids(proc.pid), "router": proc.pid, "client": os.getpid()}
                 cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
                 if args.profile is not None:
-                    profiles = start_profiles(pids, args.profile, args.profile_seconds)
+                    profiles = start_profiles({k: v for k, v in pids.items() if k in NODES}, args.profile,
+                                              args.profile_seconds)
             if cpu0:
                 for k, p in pids.items():  # keep each node's last reading before it exits
                     try:
