@@ -17,7 +17,8 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
 * the recording's growth: its size over the stream seconds it covers (MB per stream second);
 * the load average (1 min) before and after the run;
 * CPU steal (time the hypervisor gave other guests) over the run, its worst half second, and its rate around the
-  worst latency: a stall of the whole machine shows there, not in the twin's own figures.
+  worst latency: a stall of the whole machine shows there, not in the twin's own figures; and the latency of the
+  blocks sent and answered while steal stayed under :data:`CALM_STEAL`.
 
 ``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
 ``--profile-seconds`` once the stream runs, writes its raw stacks to ``DIR/<node>.txt`` and prints each
@@ -63,6 +64,9 @@ HEADER_BYTES = 1024
 #: of /proc holds this process's GIL for milliseconds while the arrival callbacks wait for it (scanning every 0.2 s
 #: instead made no clear difference to the p99 in one 60 s run, 14.3 against 14.0-16.3 ms)
 POLL_S = 0.5
+#: steal (CPUs' worth) under which a poll interval counts as calm: the latency line over the blocks sent and answered
+#: in calm intervals shows the twin's own tail apart from the hypervisor's
+CALM_STEAL = 0.02
 
 
 def start_profiles(pids: dict[str, int], directory: Path, seconds: float) -> dict[str, subprocess.Popen]:
@@ -262,6 +266,14 @@ def main() -> None:
         print(f"CPU steal (the hypervisor's other guests): {st[-1, 1] - st[0, 1]:.2f} CPU s over the run; worst "
               f"{POLL_S:g} s: {rate[k] * 100:.0f} % of a CPU at {st[k, 0] - st[0, 0]:.0f} s; around the worst "
               f"latency ({worst - st[0, 0]:.0f} s): {rate[at] * 100:.0f} %")
+        sent_at = answered_at - lat / 1e3
+        calm = np.r_[rate < CALM_STEAL, False]  # per poll interval; a block outside the polled span is not calm
+        where = [np.clip(np.searchsorted(st[:, 0], x) - 1, -1, len(rate)) for x in (sent_at, answered_at)]
+        quiet = calm[where[0]] & calm[where[1]]
+        if quiet.any():
+            print(f"latency where steal stayed under {CALM_STEAL * 100:g} % of a CPU ({quiet.sum()} of {len(lat)} "
+                  f"blocks): p50 {np.percentile(lat[quiet], 50):.1f} ms, p99 {np.percentile(lat[quiet], 99):.1f} ms, "
+                  f"max {lat[quiet].max():.1f} ms")
     print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
     for k in profiles:
         f = args.profile / f"{k}.txt"
