@@ -4,13 +4,15 @@
 
 For each block size (samples per message, Z = 15, the shaft at 3000 rpm, 10 kHz) and each kind: the payload
 size and the time of ``wire.encode`` and ``wire.decode`` (best of ``--repeat`` timings of ``--min-time`` s),
-for JSON and for the binary layout; the last column is the cost of one stream second at 10 kHz for a node
-that decodes all four kinds (the recorder and the monitor do). The load average is printed before and after.
+for JSON and for the binary layout, and JSON decoding with orjson alone (``wire``'s fallback, without its simdjson
+path); then, per block size and format, the cost of one stream second at 10 kHz for a node that decodes all four
+kinds (the recorder and the monitor do). The load average is printed before and after.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -37,6 +39,18 @@ def best_time(fn, min_time: float, repeat: int) -> float:
     return best
 
 
+@contextlib.contextmanager
+def orjson_only():
+    """JSON decoding without the simdjson path: orjson's lists turned into arrays (the fallback, and the code before
+    the simdjson path)."""
+    fast = wire._parse_numeric
+    wire._parse_numeric = lambda payload: None
+    try:
+        yield
+    finally:
+        wire._parse_numeric = fast
+
+
 def main() -> None:
     """Time encode and decode of every kind in both formats per block size; print a table (or JSON)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,26 +75,36 @@ def main() -> None:
             for fmt in wire.PAYLOAD_FORMATS:
                 binary = fmt == "binary"
                 data = wire.encode(m, binary=binary)
-                rows.append({"block": n, "kind": m.kind, "format": fmt, "bytes": len(data),
-                             "encode_us": 1e6 * best_time(lambda m=m, b=binary: wire.encode(m, binary=b),
-                                                          args.min_time, args.repeat),
-                             "decode_us": 1e6 * best_time(lambda d=data, k=m.kind: wire.decode(d, kind=k),
-                                                          args.min_time, args.repeat)})
+                row = {"block": n, "kind": m.kind, "format": fmt, "bytes": len(data),
+                       "encode_us": 1e6 * best_time(lambda m=m, b=binary: wire.encode(m, binary=b),
+                                                    args.min_time, args.repeat),
+                       "decode_us": 1e6 * best_time(lambda d=data, k=m.kind: wire.decode(d, kind=k),
+                                                    args.min_time, args.repeat)}
+                if not binary:
+                    with orjson_only():
+                        row["orjson_decode_us"] = 1e6 * best_time(lambda d=data, k=m.kind: wire.decode(d, kind=k),
+                                                                  args.min_time, args.repeat)
+                rows.append(row)
     out = {"rows": rows, "rate_hz": args.rate, "load_average_before": load_before,
            "load_average_after": os.getloadavg()}
     if args.json:
         print(json.dumps(out, indent=2))
         return
     print(f"wire encode/decode per message, Z = 15, load average before {' '.join(f'{x:.2f}' for x in load_before)}")
-    print(f"{'block':>6} {'kind':<13} {'format':<7} {'bytes':>8} {'encode us':>10} {'decode us':>10}")
+    print(f"{'block':>6} {'kind':<13} {'format':<7} {'bytes':>8} {'encode us':>10} {'decode us':>10} "
+          f"{'orjson only':>11}")
     for r in rows:
+        alone = f"{r['orjson_decode_us']:>11.1f}" if "orjson_decode_us" in r else f"{'-':>11}"
         print(f"{r['block']:>6} {r['kind']:<13} {r['format']:<7} {r['bytes']:>8} {r['encode_us']:>10.1f} "
-              f"{r['decode_us']:>10.1f}")
+              f"{r['decode_us']:>10.1f} {alone}")
     for n in args.blocks:
         for fmt in wire.PAYLOAD_FORMATS:
             dec = sum(r["decode_us"] for r in rows if r["block"] == n and r["format"] == fmt)
             print(f"blocks of {n}, {fmt}: decoding all four kinds of one stream second at {args.rate:g} Hz takes "
                   f"{dec * args.rate / n / 1e4:.1f} % of a core")
+        alone = sum(r.get("orjson_decode_us", 0.0) for r in rows if r["block"] == n)
+        print(f"blocks of {n}, json with orjson alone (no simdjson path): {alone * args.rate / n / 1e4:.1f} % "
+              "of a core")
     print(f"load average after {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
 
 
