@@ -44,6 +44,23 @@ def test_hmac_covers_key_expression_and_payload():
     none.check("twin/state/b0", p, None)  # a node without a key checks nothing
 
 
+def test_a_mismatch_says_which_other_stream_the_attachment_was_signed_for():
+    """The first mismatches name the payload's size and the bearing's other key whose HMAC the attachment is (a
+    message of another stream delivered on this key), or say it is none; later ones cost one HMAC and say nothing."""
+    a = auth.Authenticator(KEY)
+    p = real_stream(1)[0][0]
+    with pytest.raises(wire.WireError, match=rf"; {len(p)} bytes, signed for twin/truth/b0: another stream"):
+        a.check("twin/state/b0", p, a.sign("twin/truth/b0", p))
+    with pytest.raises(wire.WireError, match=rf"; {len(p) - 1} bytes, signed for no other stream of this bearing$"):
+        a.check("twin/state/b0", p[:-1], a.sign("twin/state/b0", p))
+    for _ in range(auth.DIAGNOSED_MISMATCHES - 2):
+        with pytest.raises(wire.WireError, match="signed for"):
+            a.check("twin/health/b0", p, a.sign("twin/alerts/b0", p))
+    with pytest.raises(wire.WireError) as info:
+        a.check("twin/state/b0", p, a.sign("twin/truth/b0", p))
+    assert str(info.value).endswith("or another run's key)")
+
+
 def test_key_file_and_environment(tmp_path, caplog):
     f = auth.write_key_file(tmp_path / "k", KEY)
     assert (os.stat(f).st_mode & 0o777) == 0o600

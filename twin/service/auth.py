@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from twin.errors import TwinError
-from twin.service.wire import WireError
+from twin.service.wire import KINDS, MONITOR_KINDS, WireError
 
 log = logging.getLogger("twin.auth")
 #: environment variable naming the key file (hex text, 0600), and the one holding the hex key itself
@@ -36,6 +36,9 @@ MIN_KEY_BYTES = 16
 #: what every attachment starts with (the scheme, so another one can follow)
 ATTACHMENT_PREFIX = b"twin-hmac-sha256:"
 _DIGEST_HEX = 64
+#: HMAC mismatches per node whose reject detail says the payload's size and which other stream of the bearing, if
+#: any, the attachment was signed for (6 HMACs each; the rest cost one, as forged floods should)
+DIAGNOSED_MISMATCHES = 20
 
 
 def new_key() -> bytes:
@@ -101,6 +104,7 @@ class Authenticator:
 
     def __init__(self, key: bytes | None = None):
         self._key = key
+        self._diagnosed = 0  # mismatches seen (the first DIAGNOSED_MISMATCHES get a diagnosis)
 
     @property
     def enabled(self) -> bool:
@@ -122,8 +126,23 @@ class Authenticator:
             raise WireError("unauthenticated", f"{key_expr}: the attachment is not a {ATTACHMENT_PREFIX.decode()} "
                                                f"HMAC")
         if not hmac.compare_digest(attachment, mac(self._key, str(key_expr), payload)):
+            why = self._diagnose(key_expr, payload, attachment)
             raise WireError("unauthenticated", f"{key_expr}: the HMAC does not match (forged, altered, replayed on "
-                                               f"another key, or another run's key)")
+                                               f"another key, or another run's key){why}")
+
+    def _diagnose(self, key_expr: str, payload: bytes, attachment: bytes) -> str:
+        """What a mismatch's detail adds, for the first :data:`DIAGNOSED_MISMATCHES` of this node: the payload's size,
+        and the key of the same bearing (another stream) whose HMAC the attachment is, if any."""
+        self._diagnosed += 1
+        if self._key is None or self._diagnosed > DIAGNOSED_MISMATCHES:
+            return ""
+        parts = str(key_expr).split("/")
+        if len(parts) == 3 and parts[0] == "twin":
+            for kind in (*KINDS, *MONITOR_KINDS):
+                other = f"twin/{kind}/{parts[2]}"
+                if other != str(key_expr) and hmac.compare_digest(attachment, mac(self._key, other, payload)):
+                    return f"; {len(payload)} bytes, signed for {other}: another stream's message on this key"
+        return f"; {len(payload)} bytes, signed for no other stream of this bearing"
 
 
 def attachment_of(sample: object) -> bytes | None:
