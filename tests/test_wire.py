@@ -356,7 +356,8 @@ def test_json_fast_path_leaves_ragged_and_odd_arrays_to_the_exact_parser(message
         "non_finite": [mutate(m, roller_loads=[[None] * 15] * N),
                        text.replace(b'"roller_loads":[[0.0,', b'"roller_loads":[[1e400,')],
         "bad_field": [mutate(m, roller_loads=[[True] * 15] * N), mutate(m, roller_loads=[["1"] * 15] * N),
-                      mutate(m, model={"roller_loads": rows}), text[:-1] + b',"x\\"roller_loads":[]}'],
+                      mutate(m, model={"roller_loads": rows}), text[:-1] + b',"x\\"roller_loads":[]}',
+                      mutate(m, bearing_id="b\u00e9")],  # an escape (json.dumps writes \u00e9): for orjson
         "malformed_json": [text[:-1] + b',"roller_loads":[[0.0]]'],
     }
     duplicate = text[:-1] + b',"roller_loads":' + orjson.dumps(rows) + b"}"  # orjson keeps the last: a valid block
@@ -365,8 +366,11 @@ def test_json_fast_path_leaves_ragged_and_odd_arrays_to_the_exact_parser(message
             assert wire._parse_numeric(payload) is None
             assert _exact(payload, "roller_loads", monkeypatch) == ("rejected", reason)
             assert _outcome(payload, "roller_loads") == ("rejected", reason), payload[-120:]
-    assert wire._parse_numeric(duplicate) is None
-    assert _outcome(duplicate, "roller_loads") == _exact(duplicate, "roller_loads", monkeypatch)
+    quoted = mutate(m, model='gnn "roller_loads":[[0]]')  # a valid block whose model name holds a quoted key
+    for payload in (duplicate, quoted):
+        assert wire._parse_numeric(payload) is None
+        assert _outcome(payload, "roller_loads") == _exact(payload, "roller_loads", monkeypatch)
+    assert _outcome(quoted, "roller_loads")[0] == "accepted"
 
 
 def test_json_fast_path_decides_as_the_exact_parser_on_corrupted_payloads(messages, monkeypatch):

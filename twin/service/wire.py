@@ -616,8 +616,8 @@ def _numeric_array(payload: bytes, key: str, value: simdjson.Array) -> np.ndarra
         el = el[0]
     flat = np.frombuffer(value.as_buffer(of_type="d"), dtype=np.float64)
     marker = orjson.dumps(key) + b":"
-    at = payload.find(marker)
-    if flat.size != math.prod(shape) or at < 0 or payload.find(marker, at + 1) >= 0:  # once: the key itself
+    at = payload.find(marker)  # the key itself: without backslashes no string holds a quote, and no object nests
+    if flat.size != math.prod(shape) or at < 0:
         return None
     start = at + len(marker)
     skeleton = _skeleton(tuple(shape))
@@ -632,8 +632,10 @@ def _numeric_array(payload: bytes, key: str, value: simdjson.Array) -> np.ndarra
 def _parse_numeric(payload: bytes) -> dict[str, Any] | None:
     """The JSON object of ``payload`` with every array already a float64 ndarray, parsed by simdjson (a block's
     arrays several times faster than orjson's lists turned into arrays); None where this path does not decide
-    alone (not an object, a duplicate key, a nested object, an array that is not rectangular numbers, a number
-    out of range): then :func:`_parse` decides and words the error."""
+    alone (not an object, a backslash anywhere, a duplicate key, a nested object, an array that is not rectangular
+    numbers, a number out of range): then :func:`_parse` decides and words the error."""
+    if b"\\" in payload:  # an escape: a string might hold a quote and so text that looks like a key
+        return None
     try:
         doc = simdjson.Parser().parse(payload)  # a parser per call (0.5 us): no state shared between threads
         if not isinstance(doc, simdjson.Object):
