@@ -82,6 +82,12 @@ def run_code(code: str) -> list[str]:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
 
 
+#: code starting a thread that records its native id in ``ids`` and waits on ``go`` (a thread running before the call)
+WAITING_THREAD = ("import os, threading; from twin.service import priority; go = threading.Event(); ids = []; "
+                  "t = threading.Thread(target=lambda: (ids.append(threading.get_native_id()), go.wait())); "
+                  "t.start(); ")
+
+
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="no SCHED_IDLE on this platform")
 def test_idle_puts_the_process_and_its_later_threads_at_sched_idle():
     out = run_code("import os, threading; from twin.service import priority; "
@@ -94,10 +100,7 @@ def test_idle_puts_the_process_and_its_later_threads_at_sched_idle():
 def test_lower_thread_leaves_the_threads_already_started_alone():
     """The simulator's integrating thread drops to nice 10; a thread started before (Zenoh's) keeps 0, one started
     after inherits 10."""
-    out = run_code("import os, threading; from twin.service import priority; "
-                   "go = threading.Event(); ids = []; "
-                   "t = threading.Thread(target=lambda: (ids.append(threading.get_native_id()), go.wait())); "
-                   "t.start(); n = priority.lower_thread(10); later = []; "
+    out = run_code(WAITING_THREAD + "n = priority.lower_thread(10); later = []; "
                    "u = threading.Thread(target=lambda: later.append(os.getpriority(os.PRIO_PROCESS, "
                    "threading.get_native_id()))); u.start(); u.join(); "
                    "print(n, os.getpriority(os.PRIO_PROCESS, ids[0]), later[0]); go.set()")
@@ -137,10 +140,7 @@ def test_the_simulator_lowers_only_its_own_thread():
 
 def test_lower_all_lowers_the_threads_already_running_too():
     """Unlike lower_thread, lower_all reaches a thread started before it (Zenoh's are) and the calling thread."""
-    out = run_code("import os, threading; from twin.service import priority; "
-                   "go = threading.Event(); ids = []; "
-                   "t = threading.Thread(target=lambda: (ids.append(threading.get_native_id()), go.wait())); "
-                   "t.start(); n = priority.lower_all(7); "
+    out = run_code(WAITING_THREAD + "n = priority.lower_all(7); "
                    "print(n, os.getpriority(os.PRIO_PROCESS, ids[0]), os.getpriority(os.PRIO_PROCESS, 0)); go.set()")
     assert out == ["7", "7", "7"]
     with pytest.raises(ValueError, match="outside 0..19"):
