@@ -83,8 +83,9 @@ the class of fault, so a node can count rejects per reason and carry on (countin
 tracking live in :mod:`twin.service.stream`; the JSON Schema files in ``twin/schemas/`` are
 generated from this module by :mod:`twin.service.schemas`). A JSON block's arrays are read by simdjson
 straight into float64 arrays, each checked against its own text for a rectangular shape; whatever that
-path does not decide alone (ragged or odd arrays, duplicate keys, numbers out of range, bad JSON) is
-parsed again by orjson, which decides and words the error, so a payload gets the same answer either way.
+path does not decide alone (ragged or odd arrays, duplicate keys, a backslash, numbers out of range,
+bad JSON) is parsed again by orjson, which decides and words the error, so a payload gets the same answer
+either way.
 """
 
 from __future__ import annotations
