@@ -156,3 +156,72 @@ def test_a_history_answer_cut_short_is_completed_by_sequence_number_or_its_loss_
                 assert jumps == [] and inbox.missed == 0, jumps
             else:
                 assert len(jumps) == 1 and jumps[0][1] - jumps[0][0] - 1 == inbox.missed >= _CutInbox.cut - 5, jumps
+
+
+def _torn_on_first_sight(auth, torn: set[int], always: bool):
+    """An inbox ``verify``: the HMAC check, failing too for the blocks numbered in ``torn`` (their first delivery
+    only, as a link closure tears one delivery, or every time with ``always``, as when the cached copy is bad too)."""
+    seen: set[int] = set()
+
+    def verify(sample) -> bool:
+        k = int(sample.payload.to_bytes())
+        if k in torn and (always or k not in seen):
+            seen.add(k)
+            return False
+        return auth.valid_sample(sample)
+
+    return verify
+
+
+def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream_stays_in_order():
+    """A signed advanced publisher puts 40 blocks back to back; the inbox's check fails the first delivery of block 5
+    (a torn delivery): block 5 comes from the publisher's cache (``repaired`` 1) and blocks 6..39, which arrived
+    while it was fetched, wait behind it. When the cached copy fails too, block 5 goes on as it came, in its place,
+    for the node's own check to reject, and nothing is repaired."""
+    from twin.service.auth import Authenticator, new_key
+    from twin.service.node import SignedPublisher
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    auth = Authenticator(new_key())
+    with router(port), session(ep) as s_pub, session(ep) as s_sub:
+        for always in (False, True):
+            key = f"test/torn{int(always)}/b0"
+            pub = SignedPublisher(zenoh_io.advanced_publisher(s_pub, key, 100), key, auth)
+            inbox = zenoh_io.Inbox(s_sub, key, history=100, verify=_torn_on_first_sight(auth, {5}, always))
+            time.sleep(0.5)  # the subscription reaches the publisher
+            for k in range(40):
+                pub.put(str(k).encode())
+            got = []
+            while len(got) < 40:
+                s = inbox.get(timeout=zenoh_io.REPAIR_TIMEOUT_S + 3)
+                assert s is not None, f"lost after {got}"
+                got.append((int(s.payload.to_bytes()), auth.valid_sample(s)))
+            inbox.close()
+            pub.undeclare()
+            assert [k for k, _ in got] == list(range(40))
+            assert all(ok for _, ok in got)  # the torn delivery was simulated by verify: every copy is genuine
+            assert inbox.repaired == (0 if always else 1)
+
+
+def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_again():
+    """A publisher signing with another run's key: every block fails the check, none is fetched again (``repaired``
+    0, no repair thread), and all 20 go on at once, in order, for the node to reject."""
+    from twin.service.auth import Authenticator, new_key
+    from twin.service.node import SignedPublisher
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    ours, theirs = Authenticator(new_key()), Authenticator(new_key())
+    with router(port), session(ep) as s_pub, session(ep) as s_sub:
+        pub = SignedPublisher(zenoh_io.advanced_publisher(s_pub, "test/forged/b0", 100), "test/forged/b0", theirs)
+        inbox = zenoh_io.Inbox(s_sub, "test/forged/b0", history=100, verify=ours.valid_sample)
+        time.sleep(0.5)
+        t = time.monotonic()
+        for k in range(20):
+            pub.put(str(k).encode())
+        got = [int(s.payload.to_bytes()) for s in iter(lambda: inbox.get(timeout=1.0), None)]
+        assert got == list(range(20)) and time.monotonic() - t < 1.9  # nothing waited for a repair's timeout
+        assert inbox.repaired == 0 and not any(th.name == "inbox-repair" for th in threading.enumerate())
+        inbox.close()
+        pub.undeclare()

@@ -130,6 +130,15 @@ class Authenticator:
             raise WireError("unauthenticated", f"{key_expr}: the HMAC does not match (forged, altered, replayed on "
                                                f"another key, or another run's key){why}")
 
+    def valid_sample(self, sample: object) -> bool:
+        """Whether a received Zenoh sample's attachment is its payload's HMAC on its key (always true without a key;
+        no reject is counted: :meth:`check` words those)."""
+        if self._key is None:
+            return True
+        att = attachment_of(sample)
+        payload = sample.payload.to_bytes()  # type: ignore[attr-defined]
+        return att is not None and hmac.compare_digest(att, mac(self._key, str(sample.key_expr), payload))  # type: ignore[attr-defined]
+
     def _diagnose(self, key_expr: str, payload: bytes, attachment: bytes) -> str:
         """What a mismatch's detail adds, for the first :data:`DIAGNOSED_MISMATCHES` of this node: the payload's size,
         and the key of the same bearing (another stream) whose HMAC the attachment is, if any."""

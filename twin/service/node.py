@@ -86,7 +86,8 @@ class NodeRuntime:
             stack.callback(self._publishers.clear)
             for key_expr in self._subscribes:  # every history query out at once, none delivering yet
                 inbox = zenoh_io.Inbox(self.session, key_expr, history=self.cache_blocks if self.advanced else None,
-                                       into=self._merged, start=False)
+                                       into=self._merged, start=False,
+                                       verify=self.auth.valid_sample if self.auth.enabled else None)
                 stack.callback(inbox.close)
                 self._inboxes[key_expr] = inbox
             for inbox in self._inboxes.values():

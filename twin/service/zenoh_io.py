@@ -171,6 +171,15 @@ HISTORY_CHANNEL_PER_SAMPLE = 16
 HISTORY_LIVE_WAIT_S = 1.0
 #: samples an inbox's own mailbox holds before Zenoh's delivering thread waits for the reader
 INBOX_CAPACITY = 4096
+#: s a repair (a sample that failed its check fetched again from its publisher's cache) keeps asking the cache, every
+#: REPAIR_RETRY_S s at most; the publisher's later samples wait behind it meanwhile. The link that tore the sample is
+#: closing, and the session took about 1.1 s to connect again (benchmarks/bench_link_close.py)
+REPAIR_TIMEOUT_S = 5.0
+REPAIR_RETRY_S = 0.2
+#: repairs an inbox runs at once (more torn samples of other publishers go on as they came), and the most samples of
+#: one publisher that wait behind its repair (beyond it the repair gives up and they go on)
+MAX_REPAIRS = 8
+MAX_HELD_BEHIND_REPAIR = 4096
 
 Source = tuple[str, int]  # an advanced publisher: (zid, eid)
 
@@ -247,11 +256,28 @@ class Inbox:
     ``start=False`` sends the history query but leaves the waiting to :meth:`recover` and the delivery to
     :meth:`release`: a node with several inboxes recovers them all before any of them delivers, so no live sample of
     one waits in a mailbox (holding up Zenoh's delivering thread) while another's history is still coming in.
+
+    ``verify`` (a sample's HMAC check, :meth:`twin.service.auth.Authenticator.valid_sample`) repairs torn deliveries:
+    when Zenoh closes a link whose BLOCK messages waited too long (a stalled reader), the message it delivers last can
+    arrive with its bytes corrupted (``benchmarks/bench_link_close.py``: one per closure), and zenoh.ext counts it as
+    received, so never fetches it again. A sample that fails ``verify`` from a publisher that has passed it before is
+    fetched again from that publisher's cache by its sequence number (within :data:`REPAIR_TIMEOUT_S`), the
+    publisher's later samples waiting behind it; the cached copy takes its place if it passes (counted in
+    :attr:`repaired`), else the sample goes on as it came, for the node's own check to reject. Samples of publishers
+    that never passed (a forger's) are never fetched again.
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = INBOX_CAPACITY,
-                 history: int | None = None, into: Mailbox | None = None, start: bool = True):
+                 history: int | None = None, into: Mailbox | None = None, start: bool = True,
+                 verify: Callable[[zenoh.Sample], bool] | None = None):
         self.missed = 0
+        #: samples that failed ``verify`` and were replaced by their publisher's cached copy
+        self.repaired = 0
+        self._verify = verify
+        #: publishers one of whose samples passed ``verify`` (only theirs are repaired)
+        self._trusted: set[Source] = set()
+        #: per publisher under repair: its later samples, waiting behind the repaired one
+        self._repairs: dict[Source, list[zenoh.Sample]] = {}
         self._miss: Any = None
         self._box = Mailbox(capacity) if into is None else into
         self._closed = False
@@ -303,21 +329,80 @@ class Inbox:
                         if src[1] > last + 1:
                             self._count_lost(src[1] - last - 1, "a publisher silent while the history came in "
                                              "skipped ahead of it")
+        if self._verify is not None and self._repair_held(sample):
+            return
         self._box.put(sample, lambda: self._closed)
 
-    def _ask(self, selector: str, samples: int) -> tuple[Any, float] | None:
-        """Send a history query (replies into a channel with room for ``samples`` per key); None if it failed."""
+    def _repair_held(self, sample: zenoh.Sample) -> bool:
+        """Whether ``sample`` waits for, or starts, a repair (see the class docstring) instead of going on now."""
+        src = _source(sample)
+        if src is None:
+            return False
+        with self._box.lock:
+            waiting = self._repairs.get(src[0])
+            if waiting is not None and len(waiting) < MAX_HELD_BEHIND_REPAIR:
+                waiting.append(sample)
+                return True
+        if waiting is not None:  # a repair that long behind its publisher's stream gives up (see _repair)
+            self._finish_repair(src[0], None)
+            return False
+        assert self._verify is not None
+        if self._verify(sample):
+            self._trusted.add(src[0])
+            return False
+        with self._box.lock:
+            if src[0] not in self._trusted or len(self._repairs) >= MAX_REPAIRS or self._closed:
+                return False
+            self._repairs[src[0]] = []
+        threading.Thread(target=self._repair, args=(sample, src), name="inbox-repair", daemon=True).start()
+        return True
+
+    def _repair(self, sample: zenoh.Sample, src: tuple[Source, int]) -> None:
+        """Fetch the sample ``src`` (publisher, sn) again from its publisher's cache, then let it and the samples held
+        behind it go on."""
+        (zid, eid), sn = src
+        key = str(sample.key_expr)
+        assert self._verify is not None
+        good, deadline = None, time.monotonic() + REPAIR_TIMEOUT_S
+        while good is None and not self._closed and (left := deadline - time.monotonic()) > 0:
+            # the link that tore it is closing: a query sent before the session has connected again finds no cache
+            t = time.monotonic()
+            replies = self._collect(self._ask(f"{key}/@adv/pub/{zid}/{eid}/**?_sn={sn}..{sn}", 1, left), left)
+            good = next((r for r in replies if _source(r) == src and str(r.key_expr) == key and self._verify(r)), None)
+            if good is None:
+                time.sleep(max(0.0, min(REPAIR_RETRY_S - (time.monotonic() - t), deadline - time.monotonic())))
+        if good is None:
+            log.warning("%s: a sample failed its check and its publisher's cache had no good copy of it (sn %d); "
+                        "passing it on as it came", key, sn)
+        else:
+            self.repaired += 1
+            log.warning("%s: a sample failed its check (torn in delivery); replaced by its publisher's cached copy "
+                        "(sn %d)", key, sn)
+        self._finish_repair(src[0], good or sample)
+
+    def _finish_repair(self, source: Source, sample: zenoh.Sample | None) -> None:
+        """Deliver ``sample`` (None: the repair gave up) and what waited behind it; ``source`` is repaired no more."""
+        with self._box.lock:
+            waiting = self._repairs.pop(source, None)
+            if waiting is None:
+                return
+            self._box.extend([s for s in (sample, *waiting) if s is not None])
+
+    def _ask(self, selector: str, samples: int, timeout: float = HISTORY_TIMEOUT_S) -> tuple[Any, float] | None:
+        """Send a history query (replies into a channel with room for ``samples`` per key, for ``timeout`` s); None if
+        it failed."""
         try:
             channel = self._session.get(selector, zenoh.handlers.FifoChannel(HISTORY_CHANNEL_PER_SAMPLE * samples),
                                         target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-                                        accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=HISTORY_TIMEOUT_S)
+                                        accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=timeout)
         except zenoh.ZError as exc:  # the live stream still flows; only what the caches held is not fetched
             log.warning("history query %s failed: %s; going on without the caches' samples", selector, exc)
             return None
         return channel, time.monotonic()
 
-    def _collect(self, query: tuple[Any, float] | None) -> list[zenoh.Sample]:
-        """The samples on this inbox's key that answered ``query`` (waits until every cache answered, or the timeout).
+    def _collect(self, query: tuple[Any, float] | None, timeout: float = HISTORY_TIMEOUT_S) -> list[zenoh.Sample]:
+        """The samples on this inbox's key that answered ``query`` (waits until every cache answered, or ``timeout``,
+        the query's).
 
         The replies wait in a channel (held by Zenoh, without Python's lock): a Python callback per reply ran at the
         node's pace, and a restarted recorder at nice 19 on a busy machine got only the oldest part of a 10 kHz
@@ -334,9 +419,9 @@ class Inbox:
         except zenoh.ZError as exc:
             log.warning("history replies on %s failed: %s; going on with %d sample(s)", self._key_expr, exc,
                         len(replies))
-        if time.monotonic() - t >= HISTORY_TIMEOUT_S:
+        if time.monotonic() - t >= timeout:
             log.warning("the caches did not all answer a history query on %s within %.0f s; going on with %d "
-                        "sample(s)", self._key_expr, HISTORY_TIMEOUT_S, len(replies))
+                        "sample(s)", self._key_expr, timeout, len(replies))
         return replies
 
     def recover(self) -> None:
