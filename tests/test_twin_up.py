@@ -137,8 +137,10 @@ def test_twin_up_end_to_end(tmp_path):
     # the monitor ran too: health once a second of stream (s0 6.8 at F0 = 13 kN, 3.4 once the window holds 2 F0),
     # no finding on the healthy bearing, recorded with its panels
     # (from the noisy readings: within 1 % of the exact stream's 6.83 and 3.42)
+    # twin up's status lines sample the monitor once per period of wall time: after a slow start the first comes once
+    # the window holds 2 F0 already (a full suite under heavy CPU steal), so the 6.83 is asserted from the recording
     s0_lines = [float(v) for v in re.findall(r"health s0 ([0-9.]+) findings: none", out)]
-    assert s0_lines and max(s0_lines) == pytest.approx(6.83, rel=0.01)
+    assert s0_lines and all(v == pytest.approx(6.83, rel=0.01) or v == pytest.approx(3.42, rel=0.01) for v in s0_lines)
     last = re.search(r"health s0 ([0-9.]+) findings: none", final_line(out))
     assert last and float(last.group(1)) == pytest.approx(3.42, rel=0.01)
     t_h, s0 = scalars(rrd, "health/s0")
