@@ -159,8 +159,8 @@ def test_a_history_answer_cut_short_is_completed_by_sequence_number_or_its_loss_
 
 
 def _torn_on_first_sight(auth, torn: set[int], always: bool):
-    """An inbox ``verify``: the HMAC check, failing too for the blocks numbered in ``torn`` (their first delivery
-    only, as a link closure tears one delivery, or every time with ``always``, as when the cached copy is bad too)."""
+    """An inbox ``verify``: the HMAC check, failing too for the blocks numbered in ``torn`` (their first check only, as
+    a link closure tears one delivery, or every time with ``always``, as when the cached copy is bad too)."""
     seen: set[int] = set()
 
     def verify(sample) -> bool:
@@ -173,11 +173,20 @@ def _torn_on_first_sight(auth, torn: set[int], always: bool):
     return verify
 
 
-def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream_stays_in_order():
-    """A signed advanced publisher puts 40 blocks back to back; the inbox's check fails the first delivery of block 5
-    (a torn delivery): block 5 comes from the publisher's cache (``repaired`` 1) and blocks 6..39, which arrived
-    while it was fetched, wait behind it. When the cached copy fails too, block 5 goes on as it came, in its place,
-    for the node's own check to reject, and nothing is repaired."""
+class _CountingInbox(zenoh_io.Inbox):
+    """An inbox that counts the repair queries it sends (selectors with ``_sn=``)."""
+
+    def _ask(self, selector, samples, timeout=zenoh_io.HISTORY_TIMEOUT_S):
+        self.asked = getattr(self, "asked", 0) + ("_sn=" in selector)
+        return super()._ask(selector, samples, timeout)
+
+
+def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream_stays_in_order(caplog):
+    """A signed advanced publisher puts 40 blocks back to back; the inbox's check fails block 5's first delivery (a
+    torn delivery): block 5 comes from the publisher's cache (``repaired`` 1), in its place. When the cached copies
+    fail too (blocks 5-8 bad everywhere), each goes on as it came, in its place, for the node's own check to reject:
+    nothing is repaired, and after MAX_FAILED_REPAIRS failed repairs in a row the next bad block is not asked for.
+    Each failure's log line says how the block came (live, its bytes unchanged since it arrived)."""
     from twin.service.auth import Authenticator, new_key
     from twin.service.node import SignedPublisher
 
@@ -185,10 +194,10 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
     ep = f"tcp/127.0.0.1:{port}"
     auth = Authenticator(new_key())
     with router(port), session(ep) as s_pub, session(ep) as s_sub:
-        for always in (False, True):
+        for always, torn in ((False, {5}), (True, {5, 6, 7, 8})):
             key = f"test/torn{int(always)}/b0"
             pub = SignedPublisher(zenoh_io.advanced_publisher(s_pub, key, 100), key, auth)
-            inbox = zenoh_io.Inbox(s_sub, key, history=100, verify=_torn_on_first_sight(auth, {5}, always))
+            inbox = _CountingInbox(s_sub, key, history=100, verify=_torn_on_first_sight(auth, torn, always))
             time.sleep(0.5)  # the subscription reaches the publisher
             for k in range(40):
                 pub.put(str(k).encode())
@@ -201,12 +210,15 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
             pub.undeclare()
             assert [k for k, _ in got] == list(range(40))
             assert all(ok for _, ok in got)  # the torn delivery was simulated by verify: every copy is genuine
-            assert inbox.repaired == (0 if always else 1)
+            assert (inbox.repaired, inbox.asked) == ((0, zenoh_io.MAX_FAILED_REPAIRS) if always else (1, 1))
+            diagnosed = [r.getMessage() for r in caplog.records if key in r.getMessage() and "failed its check:" in
+                         r.getMessage()]
+            assert len(diagnosed) == len(torn) and all("live, its bytes as they arrived" in m for m in diagnosed)
 
 
 def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_again():
-    """A publisher signing with another run's key: every block fails the check, none is fetched again (``repaired``
-    0, no repair thread), and all 20 go on at once, in order, for the node to reject."""
+    """A publisher signing with another run's key: every block fails the check, none is asked for again (``repaired``
+    0, no repair query), and all 20 go on, in order, for the node to reject."""
     from twin.service.auth import Authenticator, new_key
     from twin.service.node import SignedPublisher
 
@@ -215,13 +227,32 @@ def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_agai
     ours, theirs = Authenticator(new_key()), Authenticator(new_key())
     with router(port), session(ep) as s_pub, session(ep) as s_sub:
         pub = SignedPublisher(zenoh_io.advanced_publisher(s_pub, "test/forged/b0", 100), "test/forged/b0", theirs)
-        inbox = zenoh_io.Inbox(s_sub, "test/forged/b0", history=100, verify=ours.valid_sample)
+        inbox = _CountingInbox(s_sub, "test/forged/b0", history=100, verify=ours.valid_sample)
         time.sleep(0.5)
-        t = time.monotonic()
         for k in range(20):
             pub.put(str(k).encode())
         got = [int(s.payload.to_bytes()) for s in iter(lambda: inbox.get(timeout=1.0), None)]
-        assert got == list(range(20)) and time.monotonic() - t < 1.9  # nothing waited for a repair's timeout
-        assert inbox.repaired == 0 and not any(th.name == "inbox-repair" for th in threading.enumerate())
+        assert got == list(range(20))
+        assert inbox.repaired == 0 and getattr(inbox, "asked", 0) == 0
         inbox.close()
         pub.undeclare()
+
+
+def test_a_failed_check_says_whether_the_bytes_changed_after_arrival():
+    """The diagnosis of a sample that fails its check: bytes that differ from their Adler-32 at arrival changed while
+    they waited; equal bytes came so; no record says so."""
+    import zlib
+
+    class _Payload:
+        def __init__(self, data: bytes):
+            self.data = data
+
+        def to_bytes(self) -> bytes:
+            return self.data
+
+    sample = SimpleNamespace(payload=_Payload(b"block 5"))
+    arrived = ("live", time.monotonic() - 1.5, zlib.adler32(b"block 5"))
+    assert "its bytes as they arrived 1.5" in zenoh_io.Inbox._diagnosis(None, sample, arrived)
+    sample.payload.data = b"block 6"
+    assert "live, its bytes changed while it waited 1.5" in zenoh_io.Inbox._diagnosis(None, sample, arrived)
+    assert zenoh_io.Inbox._diagnosis(None, sample, None) == "no record of its arrival"

@@ -15,6 +15,7 @@ import re
 import signal
 import threading
 import time
+import zlib
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -171,15 +172,16 @@ HISTORY_CHANNEL_PER_SAMPLE = 16
 HISTORY_LIVE_WAIT_S = 1.0
 #: samples an inbox's own mailbox holds before Zenoh's delivering thread waits for the reader
 INBOX_CAPACITY = 4096
-#: s a repair (a sample that failed its check fetched again from its publisher's cache) keeps asking the cache, every
-#: REPAIR_RETRY_S s at most; the publisher's later samples wait behind it meanwhile. The link that tore the sample is
-#: closing, and the session took about 1.1 s to connect again (benchmarks/bench_link_close.py)
+#: s a repair (a sample that failed its check, fetched again from its publisher's cache) keeps asking while no cache
+#: answers, every REPAIR_RETRY_S s at most: the link that tore the sample is closing, and the session took about 1.1 s
+#: to connect again (benchmarks/bench_link_close.py). The reader waits meanwhile; the samples behind it wait in order
 REPAIR_TIMEOUT_S = 5.0
 REPAIR_RETRY_S = 0.2
-#: repairs an inbox runs at once (more torn samples of other publishers go on as they came), and the most samples of
-#: one publisher that wait behind its repair (beyond it the repair gives up and they go on)
-MAX_REPAIRS = 8
-MAX_HELD_BEHIND_REPAIR = 4096
+#: repairs of one publisher that may fail in a row before its samples go on unrepaired until one passes again (each
+#: failed repair cost the reader up to REPAIR_TIMEOUT_S)
+MAX_FAILED_REPAIRS = 3
+#: samples per inbox that fail ``verify`` whose log line says how they arrived (see Inbox._diagnosis)
+DIAGNOSED_FAILURES = 20
 
 Source = tuple[str, int]  # an advanced publisher: (zid, eid)
 
@@ -196,6 +198,9 @@ class Mailbox:
         self._items: deque[zenoh.Sample] = deque()
         self.lock = threading.Condition()
         self._below: tuple[int, Callable[[], None]] | None = None
+        #: per waiting sample (by id) of a checking inbox: how it came (live or history), when (monotonic s) and its
+        #: payload's Adler-32 then, for the diagnosis of a sample that fails its check when handed out
+        self.arrivals: dict[int, tuple[str, float, int]] = {}
 
     def when_below(self, level: int, callback: Callable[[], None]) -> None:
         """Call ``callback`` once, from the reader's :meth:`get`, when at most ``level`` samples are left waiting."""
@@ -260,11 +265,12 @@ class Inbox:
     ``verify`` (a sample's HMAC check, :meth:`twin.service.auth.Authenticator.valid_sample`) repairs torn deliveries:
     when Zenoh closes a link whose BLOCK messages waited too long (a stalled reader), the message it delivers last can
     arrive with its bytes corrupted (``benchmarks/bench_link_close.py``: one per closure), and zenoh.ext counts it as
-    received, so never fetches it again. A sample that fails ``verify`` from a publisher that has passed it before is
-    fetched again from that publisher's cache by its sequence number (within :data:`REPAIR_TIMEOUT_S`), the
-    publisher's later samples waiting behind it; the cached copy takes its place if it passes (counted in
-    :attr:`repaired`), else the sample goes on as it came, for the node's own check to reject. Samples of publishers
-    that never passed (a forger's) are never fetched again.
+    received, so never fetches it again. :meth:`get` checks every sample it hands out; one that fails, from a
+    publisher that has passed before, is fetched again from that publisher's cache by its sequence number (the reader
+    waits, up to :data:`REPAIR_TIMEOUT_S`; the samples behind it stay in order) and the cached copy takes its place
+    if it passes (counted in :attr:`repaired`); else the sample goes on as it came, for the node's own check to
+    reject. Samples of publishers that never passed (a forger's) are never fetched again, nor those of a publisher
+    whose last :data:`MAX_FAILED_REPAIRS` repairs failed, until one of its samples passes again.
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = INBOX_CAPACITY,
@@ -274,10 +280,10 @@ class Inbox:
         #: samples that failed ``verify`` and were replaced by their publisher's cached copy
         self.repaired = 0
         self._verify = verify
-        #: publishers one of whose samples passed ``verify`` (only theirs are repaired)
-        self._trusted: set[Source] = set()
-        #: per publisher under repair: its later samples, waiting behind the repaired one
-        self._repairs: dict[Source, list[zenoh.Sample]] = {}
+        #: publishers one of whose samples passed ``verify`` (only theirs are repaired), with their failed repairs in
+        #: a row
+        self._trusted: dict[Source, int] = {}
+        self._failures = 0  # samples that failed ``verify`` (the first DIAGNOSED_FAILURES get a diagnosis)
         self._miss: Any = None
         self._box = Mailbox(capacity) if into is None else into
         self._closed = False
@@ -329,64 +335,67 @@ class Inbox:
                         if src[1] > last + 1:
                             self._count_lost(src[1] - last - 1, "a publisher silent while the history came in "
                                              "skipped ahead of it")
-        if self._verify is not None and self._repair_held(sample):
-            return
+        if self._verify is not None:
+            self._stamp(sample, "live")
         self._box.put(sample, lambda: self._closed)
 
-    def _repair_held(self, sample: zenoh.Sample) -> bool:
-        """Whether ``sample`` waits for, or starts, a repair (see the class docstring) instead of going on now."""
-        src = _source(sample)
-        if src is None:
-            return False
-        with self._box.lock:
-            waiting = self._repairs.get(src[0])
-            if waiting is not None and len(waiting) < MAX_HELD_BEHIND_REPAIR:
-                waiting.append(sample)
-                return True
-        if waiting is not None:  # a repair that long behind its publisher's stream gives up (see _repair)
-            self._finish_repair(src[0], None)
-            return False
-        assert self._verify is not None
-        if self._verify(sample):
-            self._trusted.add(src[0])
-            return False
-        with self._box.lock:
-            if src[0] not in self._trusted or len(self._repairs) >= MAX_REPAIRS or self._closed:
-                return False
-            self._repairs[src[0]] = []
-        threading.Thread(target=self._repair, args=(sample, src), name="inbox-repair", daemon=True).start()
-        return True
+    def _stamp(self, sample: zenoh.Sample, how: str) -> None:
+        """Note how and when ``sample`` arrived, and its payload's checksum (see :attr:`Mailbox.arrivals`)."""
+        self._box.arrivals[id(sample)] = (how, time.monotonic(), zlib.adler32(sample.payload.to_bytes()))
 
-    def _repair(self, sample: zenoh.Sample, src: tuple[Source, int]) -> None:
-        """Fetch the sample ``src`` (publisher, sn) again from its publisher's cache, then let it and the samples held
-        behind it go on."""
+    def _diagnosis(self, sample: zenoh.Sample, arrival: tuple[str, float, int] | None) -> str:
+        """How a sample that failed its check came: torn before it arrived, changed while it waited, or unknown."""
+        if arrival is None:
+            return "no record of its arrival"
+        how, t, crc = arrival
+        waited = time.monotonic() - t
+        if zlib.adler32(sample.payload.to_bytes()) != crc:
+            return f"{how}, its bytes changed while it waited {waited:.3f} s in the mailbox"
+        return f"{how}, its bytes as they arrived {waited:.3f} s ago (torn or forged before delivery)"
+
+    def _checked(self, sample: zenoh.Sample) -> zenoh.Sample:
+        """``sample``, or its publisher's cached copy where it fails ``verify`` (see the class docstring)."""
+        assert self._verify is not None
+        src = _source(sample)
+        arrival = self._box.arrivals.pop(id(sample), None)
+        if self._verify(sample):
+            if src is not None:
+                self._trusted[src[0]] = 0
+            return sample
+        self._failures += 1
+        if self._failures <= DIAGNOSED_FAILURES:
+            log.warning("%s: a sample (%s) failed its check: %s", sample.key_expr,
+                        "no publisher sequence number" if src is None else f"sn {src[1]}",
+                        self._diagnosis(sample, arrival))
+        if src is None or self._trusted.get(src[0], MAX_FAILED_REPAIRS) >= MAX_FAILED_REPAIRS or self._closed:
+            return sample
+        good = self._fetch_again(sample, src)
+        if good is None:
+            self._trusted[src[0]] += 1
+            log.warning("%s: a sample failed its check and its publisher's cache had no good copy of it (sn %d); "
+                        "passing it on as it came", sample.key_expr, src[1])
+            return sample
+        self._trusted[src[0]] = 0
+        self.repaired += 1
+        log.warning("%s: a sample failed its check (torn in delivery); replaced by its publisher's cached copy (sn %d)",
+                    sample.key_expr, src[1])
+        return good
+
+    def _fetch_again(self, sample: zenoh.Sample, src: tuple[Source, int]) -> zenoh.Sample | None:
+        """The sample ``src`` (publisher, sn) from its publisher's cache if it passes ``verify``; asks again while no
+        cache answers, up to :data:`REPAIR_TIMEOUT_S`; None without a good copy."""
+        assert self._verify is not None
         (zid, eid), sn = src
         key = str(sample.key_expr)
-        assert self._verify is not None
-        good, deadline = None, time.monotonic() + REPAIR_TIMEOUT_S
-        while good is None and not self._closed and (left := deadline - time.monotonic()) > 0:
-            # the link that tore it is closing: a query sent before the session has connected again finds no cache
+        deadline = time.monotonic() + REPAIR_TIMEOUT_S
+        while not self._closed and (left := deadline - time.monotonic()) > 0:
             t = time.monotonic()
-            replies = self._collect(self._ask(f"{key}/@adv/pub/{zid}/{eid}/**?_sn={sn}..{sn}", 1, left), left)
-            good = next((r for r in replies if _source(r) == src and str(r.key_expr) == key and self._verify(r)), None)
-            if good is None:
-                time.sleep(max(0.0, min(REPAIR_RETRY_S - (time.monotonic() - t), deadline - time.monotonic())))
-        if good is None:
-            log.warning("%s: a sample failed its check and its publisher's cache had no good copy of it (sn %d); "
-                        "passing it on as it came", key, sn)
-        else:
-            self.repaired += 1
-            log.warning("%s: a sample failed its check (torn in delivery); replaced by its publisher's cached copy "
-                        "(sn %d)", key, sn)
-        self._finish_repair(src[0], good or sample)
-
-    def _finish_repair(self, source: Source, sample: zenoh.Sample | None) -> None:
-        """Deliver ``sample`` (None: the repair gave up) and what waited behind it; ``source`` is repaired no more."""
-        with self._box.lock:
-            waiting = self._repairs.pop(source, None)
-            if waiting is None:
-                return
-            self._box.extend([s for s in (sample, *waiting) if s is not None])
+            replies = [r for r in self._collect(self._ask(f"{key}/@adv/pub/{zid}/{eid}/**?_sn={sn}..{sn}", 1, left),
+                                                left) if _source(r) == src and str(r.key_expr) == key]
+            if replies:  # the cache answered: its copy is good or there is none
+                return next((r for r in replies if self._verify(r)), None)
+            time.sleep(max(0.0, min(REPAIR_RETRY_S - (time.monotonic() - t), deadline - time.monotonic())))
+        return None
 
     def _ask(self, selector: str, samples: int, timeout: float = HISTORY_TIMEOUT_S) -> tuple[Any, float] | None:
         """Send a history query (replies into a channel with room for ``samples`` per key, for ``timeout`` s); None if
@@ -466,6 +475,9 @@ class Inbox:
             self._silent = self._recovered.keys() - self._first_live.keys()
             self._replies, self._first_live = [], {}
             self.recovered = len(ordered)
+            if self._verify is not None:
+                for smp in ordered:
+                    self._stamp(smp, "history")
             self._box.extend(ordered)
 
     def _count_lost(self, n: int, where: str) -> None:
@@ -483,8 +495,9 @@ class Inbox:
         return self._box
 
     def get(self, timeout: float) -> zenoh.Sample | None:
-        """Next sample, or None after ``timeout`` seconds without one."""
-        return self._box.get(timeout)
+        """Next sample (checked and repaired with ``verify``), or None after ``timeout`` seconds without one."""
+        sample = self._box.get(timeout)
+        return sample if sample is None or self._verify is None else self._checked(sample)
 
     def close(self) -> None:
         """Undeclare the subscription (and its miss listener)."""
