@@ -180,7 +180,8 @@ REPAIR_RETRY_S = 0.2
 #: repairs of one publisher that may fail in a row before its samples go on unrepaired until one passes again (each
 #: failed repair cost the reader up to REPAIR_TIMEOUT_S)
 MAX_FAILED_REPAIRS = 3
-#: samples per inbox that fail ``verify`` whose log line says how they arrived (see Inbox._diagnosis)
+#: samples per inbox that fail ``verify``, from publishers that passed it before, whose log line says how they
+#: arrived (see Inbox._diagnosis)
 DIAGNOSED_FAILURES = 20
 
 Source = tuple[str, int]  # an advanced publisher: (zid, eid)
@@ -283,7 +284,7 @@ class Inbox:
         #: publishers one of whose samples passed ``verify`` (only theirs are repaired), with their failed repairs in
         #: a row
         self._trusted: dict[Source, int] = {}
-        self._failures = 0  # samples that failed ``verify`` (the first DIAGNOSED_FAILURES get a diagnosis)
+        self._failures = 0  # diagnosed samples that failed ``verify`` (at most DIAGNOSED_FAILURES)
         self._miss: Any = None
         self._box = Mailbox(capacity) if into is None else into
         self._closed = False
@@ -362,10 +363,9 @@ class Inbox:
             if src is not None:
                 self._trusted[src[0]] = 0
             return sample
-        self._failures += 1
-        if self._failures <= DIAGNOSED_FAILURES:
-            log.warning("%s: a sample (%s) failed its check: %s", sample.key_expr,
-                        "no publisher sequence number" if src is None else f"sn {src[1]}",
+        if src is not None and src[0] in self._trusted and self._failures < DIAGNOSED_FAILURES:
+            self._failures += 1  # a publisher that passed before (a forger's rejects are the node's to word)
+            log.warning("%s: a sample (sn %d) failed its check: %s", sample.key_expr, src[1],
                         self._diagnosis(sample, arrival))
         if src is None or self._trusted.get(src[0], MAX_FAILED_REPAIRS) >= MAX_FAILED_REPAIRS or self._closed:
             return sample
