@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-from procs import cpu_seconds, node_pids
+from procs import cpu_seconds, free_port, node_pids
 
 from sim_node.node import SimSettings, fleet_members
 from twin.config import BearingConfig
@@ -101,7 +101,7 @@ def replay_blocks(cfg: BearingConfig, s: SimSettings) -> list:
 
 def feed_run(n: int, args: argparse.Namespace) -> dict:
     """One feed run of ``n`` bearings (after a warm-up block each); the row's figures."""
-    port = zenoh_io_free_port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     dt = 1.0 / args.sample_rate
     cfg = BearingConfig(sample_period=dt, integrator_step=REPLAY_STEP)
@@ -163,7 +163,7 @@ def feed_run(n: int, args: argparse.Namespace) -> dict:
 
 def up_run(n: int, args: argparse.Namespace) -> dict:
     """One ``twin up --bearings n`` run, counted from an outside client."""
-    port = zenoh_io_free_port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     rec = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_fleet_{n}.rrd"
     cmd = [sys.executable, "-m", "twin.cli", "up", "--bearings", str(n), "--port", str(port), "--record", str(rec),
@@ -278,15 +278,6 @@ def profile(n: int, args: argparse.Namespace, batches: int = 40) -> None:
     print(f"fused pass {cum('_forward', 'fast.py'):.0f} %, whole model call with splitting and encoding "
           f"{cum('_predict', 'node.py'):.0f} %, state decode and checks {cum('admit', 'node.py'):.0f} %, "
           f"answer encoding {cum('encode', 'wire.py'):.0f} %")
-
-
-def zenoh_io_free_port() -> int:
-    """A free TCP port on loopback."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main() -> None:

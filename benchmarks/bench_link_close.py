@@ -23,13 +23,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import socket
 import struct
 import threading
 import time
 from collections.abc import Iterator
 
 import zenoh
+from procs import free_port
 
 from twin.service import zenoh_io
 from twin.service.auth import Authenticator, new_key
@@ -43,13 +43,6 @@ MAILBOX = 16
 LEAD_S = 2.0
 TAIL_S = 6.0
 DRAIN_S = 5.0
-
-
-def free_port() -> int:
-    """A free TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 #: Zenoh's setting: us a BLOCK message may wait for room before the link is closed

@@ -1,15 +1,23 @@
 """The processes a benchmark watches or starts: the node processes ``twin up`` started, their CPU time (from /proc),
-and busy processes that take the cores."""
+busy processes that take the cores, and a free port for a router."""
 
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
 
 #: node name -> the module its process runs (``python -m <module>``)
 NODES = {"sim": "sim_node", "infer": "infer_node", "viz": "viz", "monitor": "monitor_node"}
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def cpu_seconds(pid: int) -> float:
