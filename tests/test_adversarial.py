@@ -44,6 +44,40 @@ def test_hmac_covers_key_expression_and_payload():
     none.check("twin/state/b0", p, None)  # a node without a key checks nothing
 
 
+def test_a_sample_the_inbox_passed_is_checked_again_without_a_second_hmac_but_only_on_the_same_bytes(monkeypatch):
+    """valid_sample (the inbox's check) remembers a pass: check on the same key, payload and attachment then runs no
+    HMAC, once; altered bytes, another key or a second check under that attachment are checked in full and refused
+    or passed by the HMAC alone; a failing sample is not remembered."""
+    from types import SimpleNamespace
+
+    a = auth.Authenticator(KEY)
+    p = real_stream(1)[0][0]
+    att = a.sign("twin/state/b0", p)
+
+    def sample(key_expr: str, payload: bytes, attachment: bytes | None):
+        b = SimpleNamespace(to_bytes=lambda: payload)
+        return SimpleNamespace(key_expr=key_expr, payload=b,
+                               attachment=None if attachment is None else SimpleNamespace(to_bytes=lambda: attachment))
+
+    hmacs = []
+    real_mac = auth.mac
+    monkeypatch.setattr(auth, "mac", lambda *args: hmacs.append(args[1]) or real_mac(*args))
+    assert a.valid_sample(sample("twin/state/b0", p, att)) and len(hmacs) == 1
+    for key_expr, payload in [("twin/state/b0", p[:-1] + b" "), ("twin/truth/b0", p)]:
+        with pytest.raises(wire.WireError, match="does not match"):
+            a.check(key_expr, payload, att)  # the pass is for other bytes: a full HMAC, refused
+    assert a.valid_sample(sample("twin/state/b0", p, att))
+    n = len(hmacs)
+    a.check("twin/state/b0", p, att)
+    assert len(hmacs) == n  # the remembered pass: no HMAC
+    a.check("twin/state/b0", p, att)
+    assert len(hmacs) == n + 1  # used once: the next check computes it
+    assert not a.valid_sample(sample("twin/state/b0", p, a.sign("twin/truth/b0", p)))
+    assert not a.valid_sample(sample("twin/state/b0", p, None))
+    with pytest.raises(wire.WireError):
+        a.check("twin/state/b0", p, a.sign("twin/truth/b0", p))  # a failed valid_sample left nothing behind
+
+
 def test_a_mismatch_says_which_other_stream_the_attachment_was_signed_for():
     """The first mismatches name the payload's size and the bearing's other key whose HMAC the attachment is (a
     message of another stream delivered on this key), or say it is none; later ones cost one HMAC and say nothing."""

@@ -20,6 +20,7 @@ import os
 import secrets
 import stat
 import sys
+from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -39,6 +40,9 @@ _DIGEST_HEX = 64
 #: HMAC mismatches per node whose reject detail says the payload's size and which other stream of the bearing, if
 #: any, the attachment was signed for (6 HMACs each; the rest cost one, as forged floods should)
 DIAGNOSED_MISMATCHES = 20
+#: samples an inbox's check (Authenticator.valid_sample) found genuine that the node's own check (Authenticator.check)
+#: then takes without a second HMAC, by attachment, payload and key compared (the most a node reads ahead of its check)
+PASSED_MEMO = 64
 
 
 def new_key() -> bytes:
@@ -105,6 +109,8 @@ class Authenticator:
     def __init__(self, key: bytes | None = None):
         self._key = key
         self._diagnosed = 0  # mismatches seen (the first DIAGNOSED_MISMATCHES get a diagnosis)
+        #: attachment -> (key expression, payload) of the last PASSED_MEMO samples valid_sample passed
+        self._passed: OrderedDict[bytes, tuple[str, bytes]] = OrderedDict()
 
     @property
     def enabled(self) -> bool:
@@ -125,19 +131,31 @@ class Authenticator:
         if len(attachment) != len(ATTACHMENT_PREFIX) + _DIGEST_HEX or not attachment.startswith(ATTACHMENT_PREFIX):
             raise WireError("unauthenticated", f"{key_expr}: the attachment is not a {ATTACHMENT_PREFIX.decode()} "
                                                f"HMAC")
-        if not hmac.compare_digest(attachment, mac(self._key, str(key_expr), payload)):
+        if self._passed.pop(attachment, None) == (str(key_expr), payload):
+            return  # the inbox's check passed these very bytes (valid_sample)
+        if not self._matches(key_expr, payload, attachment):
             why = self._diagnose(key_expr, payload, attachment)
             raise WireError("unauthenticated", f"{key_expr}: the HMAC does not match (forged, altered, replayed on "
                                                f"another key, or another run's key){why}")
 
+    def _matches(self, key_expr: str, payload: bytes, attachment: bytes) -> bool:
+        assert self._key is not None
+        return hmac.compare_digest(attachment, mac(self._key, str(key_expr), payload))
+
     def valid_sample(self, sample: object) -> bool:
         """Whether a received Zenoh sample's attachment is its payload's HMAC on its key (always true without a key;
-        no reject is counted: :meth:`check` words those)."""
+        no reject is counted: :meth:`check` words those). A pass is remembered, so :meth:`check` on the same bytes
+        costs no second HMAC."""
         if self._key is None:
             return True
         att = attachment_of(sample)
-        payload = sample.payload.to_bytes()  # type: ignore[attr-defined]
-        return att is not None and hmac.compare_digest(att, mac(self._key, str(sample.key_expr), payload))  # type: ignore[attr-defined]
+        key_expr, payload = str(sample.key_expr), sample.payload.to_bytes()  # type: ignore[attr-defined]
+        if att is None or not self._matches(key_expr, payload, att):
+            return False
+        self._passed[att] = (key_expr, payload)
+        if len(self._passed) > PASSED_MEMO:
+            self._passed.popitem(last=False)
+        return True
 
     def _diagnose(self, key_expr: str, payload: bytes, attachment: bytes) -> str:
         """What a mismatch's detail adds, for the first :data:`DIAGNOSED_MISMATCHES` of this node: the payload's size,
