@@ -186,7 +186,7 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
     torn delivery): block 5 comes from the publisher's cache (``repaired`` 1), in its place. When the cached copies
     fail too (blocks 5-8 bad everywhere), each goes on as it came, in its place, for the node's own check to reject:
     nothing is repaired, and after MAX_FAILED_REPAIRS failed repairs in a row the next bad block is not asked for.
-    Each failure's log line says how the block came (live, its bytes unchanged since it arrived)."""
+    Each failure's log line says how the block came (its bytes unchanged since it arrived)."""
     from twin.service.auth import Authenticator, new_key
     from twin.service.node import SignedPublisher
 
@@ -213,7 +213,7 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
             assert (inbox.repaired, inbox.asked) == ((0, zenoh_io.MAX_FAILED_REPAIRS) if always else (1, 1))
             diagnosed = [r.getMessage() for r in caplog.records if key in r.getMessage() and "failed its check:" in
                          r.getMessage()]
-            assert len(diagnosed) == len(torn) and all("live, its bytes as they arrived" in m for m in diagnosed)
+            assert len(diagnosed) == len(torn) and all("its bytes as they arrived" in m for m in diagnosed)
 
 
 def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_again():
@@ -251,8 +251,8 @@ def test_a_failed_check_says_whether_the_bytes_changed_after_arrival():
             return self.data
 
     sample = SimpleNamespace(payload=_Payload(b"block 5"))
-    arrived = ("live", time.monotonic() - 1.5, zlib.adler32(b"block 5"))
-    assert "its bytes as they arrived 1.5" in zenoh_io.Inbox._diagnosis(None, sample, arrived)
+    arrived = (time.monotonic() - 1.5, zlib.adler32(b"block 5"))
+    assert zenoh_io.Inbox._diagnosis(sample, arrived).startswith("its bytes as they arrived 1.5")
     sample.payload.data = b"block 6"
-    assert "live, its bytes changed while it waited 1.5" in zenoh_io.Inbox._diagnosis(None, sample, arrived)
-    assert zenoh_io.Inbox._diagnosis(None, sample, None) == "no record of its arrival"
+    assert zenoh_io.Inbox._diagnosis(sample, arrived).startswith("its bytes changed while it waited 1.5")
+    assert zenoh_io.Inbox._diagnosis(sample, None).startswith("no record of its arrival")

@@ -173,8 +173,9 @@ HISTORY_LIVE_WAIT_S = 1.0
 #: samples an inbox's own mailbox holds before Zenoh's delivering thread waits for the reader
 INBOX_CAPACITY = 4096
 #: s a repair (a sample that failed its check, fetched again from its publisher's cache) keeps asking while no cache
-#: answers, every REPAIR_RETRY_S s at most: the link that tore the sample is closing, and the session took about 1.1 s
-#: to connect again (benchmarks/bench_link_close.py). The reader waits meanwhile; the samples behind it wait in order
+#: answers, every REPAIR_RETRY_S s at most: the link that tore the sample is closing, and a query sent before the
+#: session has connected again finds no cache (benchmarks/bench_link_close.py). The reader waits meanwhile; the samples
+#: behind it wait in order
 REPAIR_TIMEOUT_S = 5.0
 REPAIR_RETRY_S = 0.2
 #: repairs of one publisher that may fail in a row before its samples go on unrepaired until one passes again (each
@@ -199,9 +200,9 @@ class Mailbox:
         self._items: deque[zenoh.Sample] = deque()
         self.lock = threading.Condition()
         self._below: tuple[int, Callable[[], None]] | None = None
-        #: per waiting sample (by id) of a checking inbox: how it came (live or history), when (monotonic s) and its
-        #: payload's Adler-32 then, for the diagnosis of a sample that fails its check when handed out
-        self.arrivals: dict[int, tuple[str, float, int]] = {}
+        #: per waiting live sample (by id) of a checking inbox: when it arrived (monotonic s) and its payload's Adler-32
+        #: then, for the diagnosis of a sample that fails its check when handed out
+        self.arrivals: dict[int, tuple[float, int]] = {}
 
     def when_below(self, level: int, callback: Callable[[], None]) -> None:
         """Call ``callback`` once, from the reader's :meth:`get`, when at most ``level`` samples are left waiting."""
@@ -336,23 +337,20 @@ class Inbox:
                         if src[1] > last + 1:
                             self._count_lost(src[1] - last - 1, "a publisher silent while the history came in "
                                              "skipped ahead of it")
-        if self._verify is not None:
-            self._stamp(sample, "live")
+        if self._verify is not None:  # when it came and its checksum (see Mailbox.arrivals)
+            self._box.arrivals[id(sample)] = (time.monotonic(), zlib.adler32(sample.payload.to_bytes()))
         self._box.put(sample, lambda: self._closed)
 
-    def _stamp(self, sample: zenoh.Sample, how: str) -> None:
-        """Note how and when ``sample`` arrived, and its payload's checksum (see :attr:`Mailbox.arrivals`)."""
-        self._box.arrivals[id(sample)] = (how, time.monotonic(), zlib.adler32(sample.payload.to_bytes()))
-
-    def _diagnosis(self, sample: zenoh.Sample, arrival: tuple[str, float, int] | None) -> str:
+    @staticmethod
+    def _diagnosis(sample: zenoh.Sample, arrival: tuple[float, int] | None) -> str:
         """How a sample that failed its check came: torn before it arrived, changed while it waited, or unknown."""
         if arrival is None:
-            return "no record of its arrival"
-        how, t, crc = arrival
+            return "no record of its arrival (a sample of the recovered history)"
+        t, crc = arrival
         waited = time.monotonic() - t
         if zlib.adler32(sample.payload.to_bytes()) != crc:
-            return f"{how}, its bytes changed while it waited {waited:.3f} s in the mailbox"
-        return f"{how}, its bytes as they arrived {waited:.3f} s ago (torn or forged before delivery)"
+            return f"its bytes changed while it waited {waited:.3f} s in the mailbox"
+        return f"its bytes as they arrived {waited:.3f} s ago (torn or forged before delivery)"
 
     def _checked(self, sample: zenoh.Sample) -> zenoh.Sample:
         """``sample``, or its publisher's cached copy where it fails ``verify`` (see the class docstring)."""
@@ -475,9 +473,6 @@ class Inbox:
             self._silent = self._recovered.keys() - self._first_live.keys()
             self._replies, self._first_live = [], {}
             self.recovered = len(ordered)
-            if self._verify is not None:
-                for smp in ordered:
-                    self._stamp(smp, "history")
             self._box.extend(ordered)
 
     def _count_lost(self, n: int, where: str) -> None:
