@@ -65,3 +65,52 @@ def test_nodes_die_with_twin_up_even_on_sigkill(tmp_path):
             proc.kill()
         for k in children(proc.pid) if proc.poll() is None else []:
             os.kill(k, signal.SIGKILL)
+
+
+class _Draining:
+    """The parts of twin.cli.up.Twin its drain reads: the nodes' info replies, from a script of (recorder received,
+    recorder paired, monitor received, monitor paired), one per poll (the last repeats)."""
+
+    def __init__(self, script: list[tuple[int, int, int, int] | None]):
+        self.script, self.polls, self.last = script, 0, {"sim": {"blocks": 600}}
+
+    def supervise(self) -> None:
+        pass
+
+    def info(self) -> dict:
+        step = self.script[min(self.polls, len(self.script) - 1)]
+        self.polls += 1
+        if step is None:  # the recorder restarting: no reply
+            return {}
+        rr, rp, mr, mp = step
+        return {"viz": {"stats": {"blocks": {"state": rr}, "paired": rp}},
+                "monitor": {"stats": {"received": {"state": mr}, "paired": mp}}}
+
+
+def test_the_drain_goes_on_while_the_recorder_makes_progress_and_stops_when_it_stalls_or_at_a_second_ctrl_c(
+        monkeypatch, capsys):
+    """A recorder that pairs one block per poll for 3x the stall limit, after a restart, is drained to the end (every
+    block paired), with progress lines; one stuck one block short ends the drain after the stall limit; a set abort
+    event (a second Ctrl-C) ends it at once."""
+    import threading
+
+    from twin.cli import up
+
+    monkeypatch.setattr(up, "DRAIN_POLL", 0.01)
+    monkeypatch.setattr(up, "DRAIN_STALL_S", 0.2)
+    slow = [None] * 5 + [(100, k, 100, 100) for k in range(70, 101)]  # ~0.3 s of polls, 1 block each
+    d = _Draining(slow)
+    t = time.monotonic()
+    info = up.Twin.drain(d, period=0.05)
+    assert info["viz"]["stats"]["paired"] == 100 and d.polls >= len(slow)
+    assert time.monotonic() - t < 5
+    out = capsys.readouterr().out
+    assert "twin up: draining: blocks paired by the recorder" in out and "of 600 published" in out
+    stuck = _Draining([(100, 99, 100, 100)])
+    t = time.monotonic()
+    assert up.Twin.drain(stuck, period=10)["viz"]["stats"]["paired"] == 99
+    assert 0.2 <= time.monotonic() - t < 2
+    assert "no progress for 0.2 s" in capsys.readouterr().out
+    abort = threading.Event()
+    abort.set()
+    assert up.Twin.drain(_Draining([(100, 1, 100, 1)]), abort) == {}

@@ -47,9 +47,11 @@ from twin.service.node_cli import (
 )
 
 READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
-#: s for the recorder to pair the last blocks after the simulator stopped (a node restarted late in the run needs 10 s
-#: and more to start and catch up from the caches)
-DRAIN_TIMEOUT = 30.0
+#: the drain, once the simulator has stopped: the recorder and the monitor work down what is still queued for them
+#: for as long as they make progress (a twin that fell behind on a slowed machine finishes its recording instead of
+#: losing the tail), and it ends after DRAIN_STALL_S s without progress (READY_TIMEOUT while one restarts: a node
+#: restarted late in the run needs 10 s and more to start and catch up from the caches), or at a second Ctrl-C
+DRAIN_STALL_S = 30.0
 STOP_TIMEOUT = 20.0  # s a node gets to flush and exit after SIGTERM before it is killed
 #: s between the router's polls of the nodes' twin/info while waiting or draining
 READY_POLL = 0.2
@@ -440,15 +442,21 @@ class Twin:
                                 f"{''.join(dict.fromkeys(self._secure_hint(n) for n in missing))}")
             time.sleep(READY_POLL)
 
-    def drain(self) -> dict[str, dict[str, Any]]:
-        """Wait until the recorder and the monitor have paired every state block they received (or a timeout)."""
-        deadline = time.monotonic() + DRAIN_TIMEOUT
+    def drain(self, abort: Any = None, period: float = 5.0) -> dict[str, dict[str, Any]]:
+        """Wait until the recorder and the monitor have paired every state block they received, for as long as they
+        make progress (see :data:`DRAIN_STALL_S`) and ``abort`` (a threading.Event) is not set; a progress line
+        every ``period`` s. Returns the nodes' last info replies."""
         last: tuple = ()
         info: dict[str, dict[str, Any]] = {}
-        while time.monotonic() < deadline:
+        moved = time.monotonic()  # when the counts last changed
+        next_line = moved + period
+        while abort is None or not abort.is_set():
             self.supervise()
             info = self.info()
+            t = time.monotonic()
             if "viz" not in info:  # restarting, or still starting: it recovers the rest from the caches
+                if t - moved > READY_TIMEOUT:
+                    break
                 time.sleep(DRAIN_POLL)
                 continue
             v = info["viz"]["stats"]
@@ -460,6 +468,19 @@ class Twin:
                 now += (m["received"]["state"], m["paired"])
             if all(now[i] == now[i + 1] for i in range(0, len(now), 2)) and now == last:
                 break
+            if now != last:
+                moved = t
+            elif t - moved > DRAIN_STALL_S:
+                print(f"twin up: draining: no progress for {DRAIN_STALL_S:g} s; stopping the nodes", flush=True)
+                break
+            if t >= next_line:
+                next_line = t + period
+                paired = ", ".join(f"the {name} {now[i + 1]}" for name, i in (("recorder", 0), ("monitor", 2))
+                                   if i < len(now))
+                published = self.last.get("sim", {}).get("blocks")
+                print(f"twin up: draining: blocks paired by {paired}"
+                      f"{'' if published is None else f' of {published} published'} (Ctrl-C again to stop now)",
+                      flush=True)
             last = now
             time.sleep(DRAIN_POLL)
         return info
@@ -639,7 +660,7 @@ def run(args: argparse.Namespace) -> int:
         if twin.procs["sim"].poll() is None:
             twin.stop_proc("sim")
         twin.supervise()
-        final = twin.drain()
+        final = twin.drain(zenoh_io.stop_on_signals(), args.summary_period)
         last = twin.fleet_info() if args.bearings else {}
         table = fleet_table({**sims, **last})
         fleet_final = _fmt_fleet(last, args.bearings or 0)
