@@ -72,7 +72,8 @@ def trial(kind: str, ep: str, keys: list[str], cache: int, read_s: float, count:
                     samples.append(x)
             inbox.close()
     for x in samples:
-        got[str(x.key_expr)].append(int(bytes(x.payload.to_bytes()).split(b" ", 1)[0]))
+        payload = x.payload if isinstance(x, zenoh_io.Received) else x.payload.to_bytes()  # the Inbox's or zenoh.ext's
+        got[str(x.key_expr)].append(int(payload.split(b" ", 1)[0]))
     lost = any(not g or g[0] >= before for g in got.values())
     broken = any(g != list(range(g[0], g[0] + len(g))) for g in got.values() if g)
     return {"lost": lost, "broken": broken, "open_s": t_open}

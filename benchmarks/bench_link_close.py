@@ -103,7 +103,7 @@ def one_run(args: argparse.Namespace) -> dict[str, object]:
             if not auth.valid_sample(s):
                 torn += 1
                 continue
-            seqs.append(struct.unpack("<q", s.payload.to_bytes()[:8])[0])
+            seqs.append(struct.unpack("<q", s.payload[:8])[0])
         th.join(timeout=5)
         inbox.close()
         pub.undeclare()

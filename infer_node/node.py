@@ -26,7 +26,7 @@ from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.physics.sensors import DEFAULT_METHOD, Measurements
 from twin.service import defaults, fleet, wire, zenoh_io
-from twin.service.auth import Authenticator, attachment_of
+from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, SignedPublisher, Ticker
 from twin.service.stream import SEQ_WINDOW, Rejects, SeqTracker
 
@@ -466,13 +466,13 @@ class InferNode:
             smp = inbox.get(timeout=timeout)
             if smp is None:
                 return batch
-            batch.append((str(smp.key_expr), smp.payload.to_bytes(), attachment_of(smp)))
+            batch.append((smp.key_expr, smp.payload, smp.attachment))
         seen = {batch[0][0]}
         while len(batch) < MAX_BATCH_BLOCKS:
             smp = inbox.get(timeout=0)
             if smp is None:
                 break
-            item = (str(smp.key_expr), smp.payload.to_bytes(), attachment_of(smp))
+            item = (smp.key_expr, smp.payload, smp.attachment)
             if item[0] in seen:
                 self._carry.append(item)
                 break

@@ -12,7 +12,7 @@ import zenoh
 from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.service import defaults, fleet, wire
-from twin.service.auth import Authenticator, attachment_of
+from twin.service.auth import Authenticator
 from twin.service.monitoring import STREAMS, Monitor, MonitorSettings
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import Rejects
@@ -126,8 +126,8 @@ class MonitorNode:
             while not stop.is_set():
                 sample = inbox.get(timeout=POLL_S)
                 if sample is not None:
-                    kind = kind_of[str(sample.key_expr)]
-                    for doc_kind, data in self.handle(kind, sample.payload.to_bytes(), attachment_of(sample)):
+                    kind = kind_of[sample.key_expr]
+                    for doc_kind, data in self.handle(kind, sample.payload, sample.attachment):
                         pubs[doc_kind].put(data)
                         with self._lock:
                             self.published[doc_kind] += 1

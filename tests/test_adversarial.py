@@ -48,16 +48,12 @@ def test_a_sample_the_inbox_passed_is_checked_again_without_a_second_hmac_but_on
     """valid_sample (the inbox's check) remembers a pass: check on the same key, payload and attachment then runs no
     HMAC, once; altered bytes, another key or a second check under that attachment are checked in full and refused
     or passed by the HMAC alone; a failing sample is not remembered."""
-    from types import SimpleNamespace
-
     a = auth.Authenticator(KEY)
     p = real_stream(1)[0][0]
     att = a.sign("twin/state/b0", p)
 
-    def sample(key_expr: str, payload: bytes, attachment: bytes | None):
-        b = SimpleNamespace(to_bytes=lambda: payload)
-        return SimpleNamespace(key_expr=key_expr, payload=b,
-                               attachment=None if attachment is None else SimpleNamespace(to_bytes=lambda: attachment))
+    def sample(key_expr: str, payload: bytes, attachment: bytes | None) -> zenoh_io.Received:
+        return zenoh_io.Received(key_expr, payload, attachment, "application/json", None)
 
     hmacs = []
     real_mac = auth.mac
@@ -124,10 +120,10 @@ def signed_seqs(inbox: zenoh_io.Inbox, keys: auth.Authenticator) -> list[int]:
     out = []
     while (smp := inbox.get(timeout=0)) is not None:
         try:
-            keys.check(str(smp.key_expr), smp.payload.to_bytes(), auth.attachment_of(smp))
+            keys.check(smp.key_expr, smp.payload, smp.attachment)
         except wire.WireError:
             continue
-        out.append(orjson.loads(smp.payload.to_bytes())["seq"])
+        out.append(orjson.loads(smp.payload)["seq"])
     return out
 
 

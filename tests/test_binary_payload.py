@@ -166,7 +166,7 @@ def test_live_nodes_publish_binary_and_every_node_reads_it(tmp_path):
             assert wait_for(lambda: rec.recorder.paired == blocks)
         got = []
         while (smp := inbox.get(timeout=0.3)) is not None:  # what is waiting and what is still in flight
-            got.append((str(smp.key_expr), str(smp.encoding), smp.payload.to_bytes()))
+            got.append((smp.key_expr, smp.encoding, smp.payload))
         inbox.close()
     data = [(k, e, p) for k, e, p in got if wire.kind_of_key(k) in wire.KINDS]
     assert data and all(e == wire.BINARY_ENCODING and wire.is_binary(p) for _, e, p in data)

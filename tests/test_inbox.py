@@ -6,7 +6,6 @@ import contextlib
 import threading
 import time
 from collections.abc import Iterator
-from types import SimpleNamespace
 
 from livehelp import free_port, router, session
 
@@ -32,7 +31,7 @@ def test_inbox_waits_loses_nothing_behind_a_slow_reader_and_closes_while_full():
         while len(got) < 60:
             s = inbox.get(timeout=5.0)
             assert s is not None, f"lost after {len(got)}"
-            got.append(int(s.payload.to_bytes()))
+            got.append(int(s.payload))
             if len(got) % 10 == 0:
                 time.sleep(0.05)  # a slow reader: the publisher must wait, not drop
         th.join(timeout=5)
@@ -46,10 +45,9 @@ def test_inbox_waits_loses_nothing_behind_a_slow_reader_and_closes_while_full():
         pub.undeclare()
 
 
-def _sample(zid: str | None, sn: int, name: str):
-    """A stand-in for a zenoh.Sample: the publisher (zid, eid 1) and its sequence number, or no source at all."""
-    info = None if zid is None else SimpleNamespace(source_id=SimpleNamespace(zid=zid, eid=1), source_sn=sn)
-    return SimpleNamespace(source_info=info, name=name)
+def _sample(zid: str | None, sn: int, name: str) -> zenoh_io.Received:
+    """A received sample on key ``name`` from publisher (zid, eid 1) with sequence number ``sn``, or of none."""
+    return zenoh_io.Received(name, b"", None, "", None if zid is None else ((zid, 1), sn))
 
 
 def test_recovered_history_is_delivered_once_per_sequence_number_in_order_with_publishers_interleaved_by_age():
@@ -58,7 +56,7 @@ def test_recovered_history_is_delivered_once_per_sequence_number_in_order_with_p
     samples = [_sample("a", 3, "a3"), _sample("a", 1, "a1"), _sample("b", 11, "b11"), _sample(None, 0, "plain"),
                _sample("a", 2, "a2"), _sample("b", 10, "b10"), _sample("a", 3, "a3 again"), _sample("a", 4, "a4")]
     ordered, last = zenoh_io.in_source_order(samples)
-    assert [s.name for s in ordered] == ["a1", "a2", "a3", "b10", "a4", "b11", "plain"]
+    assert [s.key_expr for s in ordered] == ["a1", "a2", "a3", "b10", "a4", "b11", "plain"]
     assert last == {("a", 1): 4, ("b", 1): 11}
 
 
@@ -104,7 +102,7 @@ def test_a_restarted_subscriber_gets_the_cached_samples_then_the_live_ones_each_
             while time.monotonic() < t_end:
                 s = inbox.get(timeout=0.05)
                 if s is not None:
-                    got[str(s.key_expr)].append(int(s.payload.to_bytes()))
+                    got[s.key_expr].append(int(s.payload))
             inbox.close()
             for k, seq in got.items():
                 assert seq == list(range(seq[0], seq[0] + len(seq))), f"{k}: not one unbroken run: {seq}"
@@ -122,7 +120,7 @@ class _CutInbox(zenoh_io.Inbox):
         replies = super()._collect(query)
         self._answers = getattr(self, "_answers", 0) + 1
         if self._answers == 1:
-            return sorted(replies, key=lambda r: r.source_info.source_sn)[: -self.cut]
+            return sorted(replies, key=lambda r: r.source[1])[: -self.cut]
         return replies if self.refetch else []
 
 
@@ -132,7 +130,7 @@ def _read_runs(inbox: zenoh_io.Inbox, seconds: float) -> list[int]:
     while time.monotonic() < t_end:
         s = inbox.get(timeout=0.05)
         if s is not None:
-            got.append(int(s.payload.to_bytes()))
+            got.append(int(s.payload))
     return got
 
 
@@ -164,7 +162,7 @@ def _torn_on_first_sight(auth, torn: set[int], always: bool):
     seen: set[int] = set()
 
     def verify(sample) -> bool:
-        k = int(sample.payload.to_bytes())
+        k = int(sample.payload)
         if k in torn and (always or k not in seen):
             seen.add(k)
             return False
@@ -186,7 +184,7 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
     torn delivery): block 5 comes from the publisher's cache (``repaired`` 1), in its place. When the cached copies
     fail too (blocks 5-8 bad everywhere), each goes on as it came, in its place, for the node's own check to reject:
     nothing is repaired, and after MAX_FAILED_REPAIRS failed repairs in a row the next bad block is not asked for.
-    Each failure's log line says how the block came (its bytes unchanged since it arrived)."""
+    Each failure's log line says the block failed as it arrived."""
     from twin.service.auth import Authenticator, new_key
     from twin.service.node import SignedPublisher
 
@@ -205,15 +203,15 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
             while len(got) < 40:
                 s = inbox.get(timeout=zenoh_io.REPAIR_TIMEOUT_S + 3)
                 assert s is not None, f"lost after {got}"
-                got.append((int(s.payload.to_bytes()), auth.valid_sample(s)))
+                got.append((int(s.payload), auth.valid_sample(s)))
             inbox.close()
             pub.undeclare()
             assert [k for k, _ in got] == list(range(40))
             assert all(ok for _, ok in got)  # the torn delivery was simulated by verify: every copy is genuine
             assert (inbox.repaired, inbox.asked) == ((0, zenoh_io.MAX_FAILED_REPAIRS) if always else (1, 1))
-            diagnosed = [r.getMessage() for r in caplog.records if key in r.getMessage() and "failed its check:" in
+            diagnosed = [r.getMessage() for r in caplog.records if key in r.getMessage() and "failed its check as" in
                          r.getMessage()]
-            assert len(diagnosed) == len(torn) and all("its bytes as they arrived" in m for m in diagnosed)
+            assert len(diagnosed) == len(torn) and all("failed its check as it arrived" in m for m in diagnosed)
 
 
 def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_again():
@@ -231,28 +229,44 @@ def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_agai
         time.sleep(0.5)
         for k in range(20):
             pub.put(str(k).encode())
-        got = [int(s.payload.to_bytes()) for s in iter(lambda: inbox.get(timeout=1.0), None)]
+        got = [int(s.payload) for s in iter(lambda: inbox.get(timeout=1.0), None)]
         assert got == list(range(20))
         assert inbox.repaired == 0 and getattr(inbox, "asked", 0) == 0
         inbox.close()
         pub.undeclare()
 
 
-def test_a_failed_check_says_whether_the_bytes_changed_after_arrival():
-    """The diagnosis of a sample that fails its check: bytes that differ from their Adler-32 at arrival changed while
-    they waited; equal bytes came so; no record says so."""
-    import zlib
+def test_a_received_sample_is_a_copy_of_what_was_put_with_its_publisher_and_sequence_number():
+    """What an inbox hands out: the key, payload and attachment as put, as bytes (copied out of Zenoh's buffers on
+    arrival), the encoding as text, and (publisher's zid, eid, sn) with sn counting from 0; a plain publisher's
+    samples have no source; a Received cannot be altered."""
+    import dataclasses
 
-    class _Payload:
-        def __init__(self, data: bytes):
-            self.data = data
+    import pytest
+    import zenoh
 
-        def to_bytes(self) -> bytes:
-            return self.data
-
-    sample = SimpleNamespace(payload=_Payload(b"block 5"))
-    arrived = (time.monotonic() - 1.5, zlib.adler32(b"block 5"))
-    assert zenoh_io.Inbox._diagnosis(sample, arrived).startswith("its bytes as they arrived 1.5")
-    sample.payload.data = b"block 6"
-    assert zenoh_io.Inbox._diagnosis(sample, arrived).startswith("its bytes changed while it waited 1.5")
-    assert zenoh_io.Inbox._diagnosis(sample, None).startswith("no record of its arrival")
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    with router(port), session(ep) as s_pub, session(ep) as s_sub:
+        adv = zenoh_io.advanced_publisher(s_pub, "test/adv/b0", 10)
+        plain = zenoh_io.reliable_publisher(s_pub, "test/plain/b0")
+        inbox = zenoh_io.Inbox(s_sub, "test/*/b0", history=10)
+        time.sleep(0.5)
+        for k in range(3):
+            adv.put(f"block {k}".encode(), attachment=f"att {k}".encode())
+        plain.put(b"plain", encoding=zenoh.Encoding("application/x-test"))
+        got = [inbox.get(timeout=5.0) for _ in range(4)]
+        inbox.close()
+        adv.undeclare()
+        plain.undeclare()
+        zid = str(s_pub.info.zid())
+    assert all(r is not None for r in got)
+    adv_got = [r for r in got if r.key_expr == "test/adv/b0"]
+    assert [(r.payload, r.attachment, r.encoding) for r in adv_got] == [
+        (f"block {k}".encode(), f"att {k}".encode(), "application/json") for k in range(3)]
+    assert [r.source[1] for r in adv_got] == [0, 1, 2] and {r.source[0][0] for r in adv_got} == {zid}
+    (p,) = [r for r in got if r.key_expr == "test/plain/b0"]
+    assert (p.payload, p.attachment, p.encoding, p.source) == (b"plain", None, "application/x-test", None)
+    assert all(type(r.payload) is bytes for r in got)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.payload = b"changed"

@@ -23,7 +23,7 @@ def drain(inbox: zenoh_io.Inbox) -> list[tuple[str, bytes]]:
     """(key, payload) of every sample waiting in ``inbox`` or still in flight (until 0.3 s pass without one)."""
     got = []
     while (smp := inbox.get(timeout=0.3)) is not None:
-        got.append((str(smp.key_expr), smp.payload.to_bytes()))
+        got.append((smp.key_expr, smp.payload))
     return got
 
 

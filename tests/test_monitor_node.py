@@ -94,7 +94,7 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
             info = zenoh_io.query_info(s_cli, "b0")["monitor"]
             got = []
             while (smp := inbox.get(timeout=0.2)) is not None:
-                got.append((str(smp.key_expr), smp.payload.to_bytes()))
+                got.append((smp.key_expr, smp.payload))
         inbox.close()
     docs = [(wire.monitor_kind_of_key(k), wire.decode_document(p, kind=wire.monitor_kind_of_key(k), bearing_id="b0"))
             for k, p in got if wire.monitor_kind_of_key(k)]

@@ -44,13 +44,13 @@ def test_token_info_and_streams_live_inside_and_gone_after_exit():
             assert wait_for(lambda: pub.matching_status.matching, timeout=10)
             pub.put(b'{"hello": 1}')
             got = wait_for(lambda: (smp := peer_in.get(timeout=0)) is not None and orjson.loads(
-                smp.payload.to_bytes()) == {"hello": 1}, timeout=10)
+                smp.payload) == {"hello": 1}, timeout=10)
             assert got
             peer_pub = zenoh_io.reliable_publisher(s_peer, wire.key("truth", "b0"))
             assert wait_for(lambda: peer_pub.matching_status.matching, timeout=10)
             peer_pub.put(b"x")
             smp = rt.inbox(wire.key("truth", "b0")).get(timeout=10)
-            assert smp is not None and smp.payload.to_bytes() == b"x"
+            assert smp is not None and smp.payload == b"x"
             with pytest.raises(TwinError, match="no 'truth' publisher"):
                 rt.publisher("truth")
             with pytest.raises(TwinError, match="subscribed to no"):
@@ -170,7 +170,7 @@ def test_merged_inboxes_wait_on_every_subscription_at_once():
             for i in range(9):
                 pubs[i % 3].put(str(i).encode())
             inbox = rt.inbox(keys[0])
-            got = [(str(smp.key_expr), smp.payload.to_bytes()) for smp in (inbox.get(timeout=10) for _ in range(9))]
+            got = [(smp.key_expr, smp.payload) for smp in (inbox.get(timeout=10) for _ in range(9))]
             for j, k in enumerate(keys):
                 assert [p for key, p in got if key == k] == [str(i).encode() for i in range(j, 9, 3)]
             assert rt.inbox(keys[2]).get(timeout=0.2) is None  # all of them were taken from the one queue

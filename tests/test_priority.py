@@ -166,10 +166,10 @@ with zenoh_io.open_session(zenoh_io.router_options(port)) as r, \\
         inbox = rt.inbox("twin/state/b0")
         before, got = nice(), []
         while len(got) < 300 - priority.CAUGHT_UP_SAMPLES - 1:
-            got.append(int(inbox.get(timeout=5).payload.to_bytes()))
+            got.append(int(inbox.get(timeout=5).payload))
         during = nice()
         while len(got) < 300:
-            got.append(int(inbox.get(timeout=5).payload.to_bytes()))
+            got.append(int(inbox.get(timeout=5).payload))
         tasks = sorted(os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir("/proc/self/task"))
         print(before, during, nice(), catch_up.applied, got == list(range(300)), tasks[0], tasks[-1])
     pub.undeclare()

@@ -24,7 +24,7 @@ import zenoh
 from twin.config import BearingConfig
 from twin.errors import TwinError
 from twin.service import defaults, fleet, wire, zenoh_io
-from twin.service.auth import Authenticator, attachment_of
+from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import Rejects
 from viz.node import RecorderNode
@@ -278,7 +278,7 @@ class FleetRecorderNode:
                         self._release(stack)
                     sample = inbox.get(timeout=0.1)
                     if sample is not None:
-                        self.handle(str(sample.key_expr), sample.payload.to_bytes(), stack, attachment_of(sample))
+                        self.handle(sample.key_expr, sample.payload, stack, sample.attachment)
                     if stats_tick.due():
                         st = self.stats()
                         log.info("%d bearings, paired %d, rejected %d, held %d", len(st["bearings"]), st["paired"],

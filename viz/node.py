@@ -11,7 +11,7 @@ import zenoh
 
 from twin.config import BearingConfig
 from twin.service import defaults, wire
-from twin.service.auth import Authenticator, attachment_of
+from twin.service.auth import Authenticator
 from twin.service.node import NodeRuntime, Ticker
 from twin.service.stream import Rejects
 from viz.recorder import Recorder
@@ -90,7 +90,7 @@ class RecorderNode:
                 while not stop.is_set():
                     sample = inbox.get(timeout=0.1)
                     if sample is not None:
-                        self.handle(str(sample.key_expr), sample.payload.to_bytes(), attachment_of(sample))
+                        self.handle(sample.key_expr, sample.payload, sample.attachment)
                     if stats_tick.due():
                         st = self.stats()
                         log.info("blocks %s, paired %d, unpaired %d, missed %s, median error %s %%, rejected %d",

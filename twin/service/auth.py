@@ -23,9 +23,13 @@ import sys
 from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from twin.errors import TwinError
 from twin.service.wire import KINDS, MONITOR_KINDS, WireError
+
+if TYPE_CHECKING:
+    from twin.service.zenoh_io import Received
 
 log = logging.getLogger("twin.auth")
 #: environment variable naming the key file (hex text, 0600), and the one holding the hex key itself
@@ -142,14 +146,13 @@ class Authenticator:
         assert self._key is not None
         return hmac.compare_digest(attachment, mac(self._key, str(key_expr), payload))
 
-    def valid_sample(self, sample: object) -> bool:
-        """Whether a received Zenoh sample's attachment is its payload's HMAC on its key (always true without a key;
-        no reject is counted: :meth:`check` words those). A pass is remembered, so :meth:`check` on the same bytes
-        costs no second HMAC."""
+    def valid_sample(self, sample: Received) -> bool:
+        """Whether a received sample's attachment is its payload's HMAC on its key (always true without a key; no
+        reject is counted: :meth:`check` words those). A pass is remembered, so :meth:`check` on the same bytes costs
+        no second HMAC."""
         if self._key is None:
             return True
-        att = attachment_of(sample)
-        key_expr, payload = str(sample.key_expr), sample.payload.to_bytes()  # type: ignore[attr-defined]
+        key_expr, payload, att = sample.key_expr, sample.payload, sample.attachment
         if att is None or not self._matches(key_expr, payload, att):
             return False
         self._passed[att] = (key_expr, payload)
@@ -170,12 +173,6 @@ class Authenticator:
                 if other != str(key_expr) and hmac.compare_digest(attachment, mac(self._key, other, payload)):
                     return f"; {len(payload)} bytes, signed for {other}: another stream's message on this key"
         return f"; {len(payload)} bytes, signed for no other stream of this bearing"
-
-
-def attachment_of(sample: object) -> bytes | None:
-    """The attachment bytes of a received Zenoh sample, or None."""
-    att = getattr(sample, "attachment", None)
-    return None if att is None else att.to_bytes()
 
 
 def main(argv: list[str] | None = None) -> int:

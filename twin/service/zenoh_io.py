@@ -15,10 +15,9 @@ import re
 import signal
 import threading
 import time
-import zlib
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +187,32 @@ DIAGNOSED_FAILURES = 20
 Source = tuple[str, int]  # an advanced publisher: (zid, eid)
 
 
+@dataclass(frozen=True, slots=True)
+class Received:
+    """A sample as an inbox hands it out: its key, payload and attachment copied out of Zenoh's buffers as it
+    arrived (one copy, which the node reads; nothing can change it while it waits) and its publisher and sequence
+    number."""
+
+    key_expr: str
+    payload: bytes
+    attachment: bytes | None
+    #: the Zenoh encoding, as text (``application/json``, or wire.BINARY_ENCODING)
+    encoding: str
+    #: ((publisher zid, eid), sequence number) of a sample from a sequencing (advanced) publisher, else None
+    source: tuple[Source, int] | None
+    #: when it arrived (time.monotonic() s; a recovered history's samples: when the caches' answer was read)
+    arrived: float = field(default_factory=time.monotonic, compare=False)
+
+    @classmethod
+    def of(cls, sample: zenoh.Sample) -> Received:
+        """The bytes and the metadata of a received zenoh.Sample."""
+        att = sample.attachment
+        info = sample.source_info
+        source = None if info is None else ((str(info.source_id.zid), int(info.source_id.eid)), int(info.source_sn))
+        return cls(str(sample.key_expr), sample.payload.to_bytes(), None if att is None else att.to_bytes(),
+                   str(sample.encoding), source)
+
+
 class Mailbox:
     """Where the samples of one or several inboxes wait for their reader.
 
@@ -197,19 +222,16 @@ class Mailbox:
 
     def __init__(self, capacity: int = INBOX_CAPACITY):
         self.capacity = int(capacity)
-        self._items: deque[zenoh.Sample] = deque()
+        self._items: deque[Received] = deque()
         self.lock = threading.Condition()
         self._below: tuple[int, Callable[[], None]] | None = None
-        #: per waiting live sample (by id) of a checking inbox: when it arrived (monotonic s) and its payload's Adler-32
-        #: then, for the diagnosis of a sample that fails its check when handed out
-        self.arrivals: dict[int, tuple[float, int]] = {}
 
     def when_below(self, level: int, callback: Callable[[], None]) -> None:
         """Call ``callback`` once, from the reader's :meth:`get`, when at most ``level`` samples are left waiting."""
         with self.lock:
             self._below = (int(level), callback)
 
-    def put(self, sample: zenoh.Sample, closed: Callable[[], bool]) -> None:
+    def put(self, sample: Received, closed: Callable[[], bool]) -> None:
         """Append one sample; waits while the mailbox is full, but never once ``closed()`` is true."""
         with self.lock:
             while len(self._items) >= self.capacity:
@@ -219,12 +241,12 @@ class Mailbox:
             self._items.append(sample)
             self.lock.notify_all()
 
-    def extend(self, samples: list[zenoh.Sample]) -> None:
+    def extend(self, samples: list[Received]) -> None:
         """Append recovered samples, all of them (the caller holds :attr:`lock`)."""
         self._items.extend(samples)
         self.lock.notify_all()
 
-    def get(self, timeout: float) -> zenoh.Sample | None:
+    def get(self, timeout: float) -> Received | None:
         """The oldest sample, or None after ``timeout`` seconds without one."""
         sample, fire = None, None
         with self.lock:
@@ -273,11 +295,16 @@ class Inbox:
     if it passes (counted in :attr:`repaired`); else the sample goes on as it came, for the node's own check to
     reject. Samples of publishers that never passed (a forger's) are never fetched again, nor those of a publisher
     whose last :data:`MAX_FAILED_REPAIRS` repairs failed, until one of its samples passes again.
+
+    Every sample is copied out of Zenoh's buffers as it arrives (:class:`Received`), and the check, the node and the
+    recording read that copy. (With the check on arrival and the node reading Zenoh's sample later, one 600 s run on
+    the slowed 2-core machine saw a recorder reject thousands of blocks as ``unauthenticated`` that no repair had been
+    asked for, i.e. that had passed the check on arrival.)
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = INBOX_CAPACITY,
                  history: int | None = None, into: Mailbox | None = None, start: bool = True,
-                 verify: Callable[[zenoh.Sample], bool] | None = None):
+                 verify: Callable[[Received], bool] | None = None):
         self.missed = 0
         #: samples that failed ``verify`` and were replaced by their publisher's cached copy
         self.repaired = 0
@@ -291,11 +318,11 @@ class Inbox:
         self._closed = False
         self._session, self._key_expr = session, key_expr
         #: live samples that arrived while the history was being fetched (None once it was delivered)
-        self._held: list[zenoh.Sample] | None = None
+        self._held: list[Received] | None = None
         #: per publisher: the first sequence number of its held live samples
         self._first_live: dict[Source, int] = {}
         #: the history fetched by :meth:`recover`, delivered by :meth:`release`
-        self._replies: list[zenoh.Sample] = []
+        self._replies: list[Received] = []
         self._query: tuple[Any, float] | None = None
         #: per publisher: the last sequence number the recovered history delivered
         self._recovered: dict[Source, int] = {}
@@ -317,17 +344,18 @@ class Inbox:
                 self.recover()
                 self.release()
 
-    def _put(self, sample: zenoh.Sample) -> None:
+    def _put(self, zsample: zenoh.Sample) -> None:
+        sample = Received.of(zsample)
         with self._box.lock:
             if self._held is not None:  # the history is not in yet: live samples wait behind it
                 self._held.append(sample)
-                src = _source(sample)
+                src = sample.source
                 if src is not None and src[1] < self._first_live.get(src[0], src[1] + 1):
                     self._first_live[src[0]] = src[1]
                     self._box.lock.notify_all()  # recover() may be waiting for this publisher
                 return
             if self._recovered:
-                src = _source(sample)
+                src = sample.source
                 if src is not None and src[0] in self._recovered:
                     last = self._recovered[src[0]]
                     if src[1] <= last:
@@ -337,34 +365,21 @@ class Inbox:
                         if src[1] > last + 1:
                             self._count_lost(src[1] - last - 1, "a publisher silent while the history came in "
                                              "skipped ahead of it")
-        if self._verify is not None:  # when it came and its checksum (see Mailbox.arrivals)
-            self._box.arrivals[id(sample)] = (time.monotonic(), zlib.adler32(sample.payload.to_bytes()))
         self._box.put(sample, lambda: self._closed)
 
-    @staticmethod
-    def _diagnosis(sample: zenoh.Sample, arrival: tuple[float, int] | None) -> str:
-        """How a sample that failed its check came: torn before it arrived, changed while it waited, or unknown."""
-        if arrival is None:
-            return "no record of its arrival (a sample of the recovered history)"
-        t, crc = arrival
-        waited = time.monotonic() - t
-        if zlib.adler32(sample.payload.to_bytes()) != crc:
-            return f"its bytes changed while it waited {waited:.3f} s in the mailbox"
-        return f"its bytes as they arrived {waited:.3f} s ago (torn or forged before delivery)"
-
-    def _checked(self, sample: zenoh.Sample) -> zenoh.Sample:
+    def _checked(self, sample: Received) -> Received:
         """``sample``, or its publisher's cached copy where it fails ``verify`` (see the class docstring)."""
         assert self._verify is not None
-        src = _source(sample)
-        arrival = self._box.arrivals.pop(id(sample), None)
+        src = sample.source
         if self._verify(sample):
             if src is not None:
                 self._trusted[src[0]] = 0
             return sample
         if src is not None and src[0] in self._trusted and self._failures < DIAGNOSED_FAILURES:
             self._failures += 1  # a publisher that passed before (a forger's rejects are the node's to word)
-            log.warning("%s: a sample (sn %d) failed its check: %s", sample.key_expr, src[1],
-                        self._diagnosis(sample, arrival))
+            log.warning("%s: a sample (sn %d, %d bytes) failed its check as it arrived %.3f s ago (torn or forged "
+                        "before delivery)", sample.key_expr, src[1], len(sample.payload),
+                        time.monotonic() - sample.arrived)
         if src is None or self._trusted.get(src[0], MAX_FAILED_REPAIRS) >= MAX_FAILED_REPAIRS or self._closed:
             return sample
         good = self._fetch_again(sample, src)
@@ -379,17 +394,17 @@ class Inbox:
                     sample.key_expr, src[1])
         return good
 
-    def _fetch_again(self, sample: zenoh.Sample, src: tuple[Source, int]) -> zenoh.Sample | None:
+    def _fetch_again(self, sample: Received, src: tuple[Source, int]) -> Received | None:
         """The sample ``src`` (publisher, sn) from its publisher's cache if it passes ``verify``; asks again while no
         cache answers, up to :data:`REPAIR_TIMEOUT_S`; None without a good copy."""
         assert self._verify is not None
         (zid, eid), sn = src
-        key = str(sample.key_expr)
+        key = sample.key_expr
         deadline = time.monotonic() + REPAIR_TIMEOUT_S
         while not self._closed and (left := deadline - time.monotonic()) > 0:
             t = time.monotonic()
             replies = [r for r in self._collect(self._ask(f"{key}/@adv/pub/{zid}/{eid}/**?_sn={sn}..{sn}", 1, left),
-                                                left) if _source(r) == src and str(r.key_expr) == key]
+                                                left) if r.source == src and r.key_expr == key]
             if replies:  # the cache answered: its copy is good or there is none
                 return next((r for r in replies if self._verify(r)), None)
             time.sleep(max(0.0, min(REPAIR_RETRY_S - (time.monotonic() - t), deadline - time.monotonic())))
@@ -407,7 +422,7 @@ class Inbox:
             return None
         return channel, time.monotonic()
 
-    def _collect(self, query: tuple[Any, float] | None, timeout: float = HISTORY_TIMEOUT_S) -> list[zenoh.Sample]:
+    def _collect(self, query: tuple[Any, float] | None, timeout: float = HISTORY_TIMEOUT_S) -> list[Received]:
         """The samples on this inbox's key that answered ``query`` (waits until every cache answered, or ``timeout``,
         the query's).
 
@@ -422,7 +437,7 @@ class Inbox:
         try:
             for reply in channel:  # ends once every cache has answered, or at the timeout
                 if reply.ok is not None and ke.intersects(reply.ok.key_expr):
-                    replies.append(reply.ok)
+                    replies.append(Received.of(reply.ok))
         except zenoh.ZError as exc:
             log.warning("history replies on %s failed: %s; going on with %d sample(s)", self._key_expr, exc,
                         len(replies))
@@ -440,9 +455,9 @@ class Inbox:
         replies = self._collect(query)
         last: dict[Source, tuple[int, str]] = {}  # per publisher: its newest history sample's sn and key
         for r in replies:
-            src = _source(r)
+            src = r.source
             if src is not None and src[1] >= last.get(src[0], (-1, ""))[0]:
-                last[src[0]] = (src[1], str(r.key_expr))
+                last[src[0]] = (src[1], r.key_expr)
         with self._box.lock:
             self._box.lock.wait_for(lambda: last.keys() <= self._first_live.keys(), timeout=HISTORY_LIVE_WAIT_S)
             first = dict(self._first_live)
@@ -452,7 +467,7 @@ class Inbox:
                    for src, (a, b, key) in gaps.items()}
         for src, q in queries.items():
             a, b, key = gaps[src]
-            fetched = {rs[1]: r for r in self._collect(q) if (rs := _source(r)) is not None and rs[0] == src
+            fetched = {rs[1]: r for r in self._collect(q) if (rs := r.source) is not None and rs[0] == src
                        and a <= rs[1] <= b}  # by sequence number
             replies += fetched.values()
             got = len(fetched)
@@ -489,7 +504,7 @@ class Inbox:
         """Where this inbox's samples wait (shared by the inboxes given one ``into``)."""
         return self._box
 
-    def get(self, timeout: float) -> zenoh.Sample | None:
+    def get(self, timeout: float) -> Received | None:
         """Next sample (checked and repaired with ``verify``), or None after ``timeout`` seconds without one."""
         sample = self._box.get(timeout)
         return sample if sample is None or self._verify is None else self._checked(sample)
@@ -503,22 +518,14 @@ class Inbox:
         self._sub.undeclare()
 
 
-def _source(sample: zenoh.Sample) -> tuple[Source, int] | None:
-    """((publisher zid, eid), sequence number) of a sample from a sequencing (advanced) publisher, else None."""
-    info = sample.source_info
-    if info is None:
-        return None
-    return (str(info.source_id.zid), int(info.source_id.eid)), int(info.source_sn)
-
-
-def in_source_order(samples: list[zenoh.Sample]) -> tuple[list[zenoh.Sample], dict[Source, int]]:
+def in_source_order(samples: list[Received]) -> tuple[list[Received], dict[Source, int]]:
     """``samples`` with each publisher's sequence numbers once each, in order, and the publishers interleaved by age
     (the k-th newest of each together: the publishers of one stream publish once per block); samples of no
     sequencing publisher last, as they came. Also returns each publisher's last sequence number."""
-    runs: dict[Source, dict[int, zenoh.Sample]] = {}
+    runs: dict[Source, dict[int, Received]] = {}
     unsequenced = []
     for s in samples:
-        src = _source(s)
+        src = s.source
         if src is None:
             unsequenced.append(s)
         else:
