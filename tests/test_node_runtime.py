@@ -159,18 +159,29 @@ def test_ticker_fires_once_per_period():
 
 
 def test_merged_inboxes_wait_on_every_subscription_at_once():
-    """merge_inboxes: one get() returns the next sample of any subscription, each with its key, each key's in order."""
+    """merge_inboxes: one get() returns the next sample of any subscription, each with its key, each key's in order;
+    the node's twin/info reply says how many samples wait in its inboxes (its stats' ``waiting``)."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     keys = [wire.key(k, "b0") for k in ("state", "truth", "roller_loads")]
+
+    def waiting() -> int | None:
+        """The node's info reply's stats.waiting (None before its queryable is reachable)."""
+        replies = [r.ok for r in s_peer.get("twin/info/b0", timeout=2.0) if r.ok is not None]
+        return orjson.loads(replies[0].payload.to_bytes())["stats"]["waiting"] if replies else None
+
     with router(port), session(ep) as s_node, session(ep) as s_peer:
-        with NodeRuntime(s_node, "monitor", "b0", lambda: b"{}", subscribes=keys, merge_inboxes=True) as rt:
+        with NodeRuntime(s_node, "monitor", "b0", lambda: b'{"stats": {"paired": 0}}', subscribes=keys,
+                         merge_inboxes=True) as rt:
             pubs = [zenoh_io.reliable_publisher(s_peer, k) for k in keys]
             assert wait_for(lambda: all(p.matching_status.matching for p in pubs), timeout=10)
+            assert wait_for(lambda: waiting() == 0, timeout=10)
             for i in range(9):
                 pubs[i % 3].put(str(i).encode())
+            assert wait_for(lambda: rt.waiting() == 9, timeout=10) and waiting() == 9
             inbox = rt.inbox(keys[0])
             got = [(smp.key_expr, smp.payload) for smp in (inbox.get(timeout=10) for _ in range(9))]
             for j, k in enumerate(keys):
                 assert [p for key, p in got if key == k] == [str(i).encode() for i in range(j, 9, 3)]
             assert rt.inbox(keys[2]).get(timeout=0.2) is None  # all of them were taken from the one queue
+            assert waiting() == 0

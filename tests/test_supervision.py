@@ -69,10 +69,11 @@ def test_nodes_die_with_twin_up_even_on_sigkill(tmp_path):
 
 class _Draining:
     """The parts of twin.cli.up.Twin its drain reads: the nodes' info replies, from a script of (recorder received,
-    recorder paired, monitor received, monitor paired), one per poll (the last repeats)."""
+    recorder paired, monitor received, monitor paired), one per poll (the last repeats), each node with ``waiting``
+    samples in its inboxes."""
 
-    def __init__(self, script: list[tuple[int, int, int, int] | None]):
-        self.script, self.polls, self.last = script, 0, {"sim": {"blocks": 600}}
+    def __init__(self, script: list[tuple[int, int, int, int] | None], waiting: int = 1):
+        self.script, self.polls, self.last, self.waiting = script, 0, {"sim": {"blocks": 600}}, waiting
 
     def supervise(self) -> None:
         pass
@@ -83,15 +84,18 @@ class _Draining:
         if step is None:  # the recorder restarting: no reply
             return {}
         rr, rp, mr, mp = step
-        return {"viz": {"stats": {"blocks": {"state": rr}, "paired": rp}},
-                "monitor": {"stats": {"received": {"state": mr}, "paired": mp}}}
+        w = self.waiting
+        return {"infer": {"stats": {"waiting": w}},
+                "viz": {"stats": {"blocks": {"state": rr}, "paired": rp, "waiting": w}},
+                "monitor": {"stats": {"received": {"state": mr}, "paired": mp, "waiting": w}}}
 
 
 def test_the_drain_goes_on_while_the_recorder_makes_progress_and_stops_when_it_stalls_or_at_a_second_ctrl_c(
         monkeypatch, capsys):
     """A recorder that pairs one block per poll for 3x the stall limit, after a restart, is drained to the end (every
-    block paired), with progress lines; one stuck one block short ends the drain after the stall limit; a set abort
-    event (a second Ctrl-C) ends it at once."""
+    block paired), with progress lines; one stuck one block short with samples still waiting ends the drain after the
+    stall limit, and with none waiting anywhere (no partner coming) after two polls; a set abort event (a second
+    Ctrl-C) ends it at once."""
     import threading
 
     from twin.cli import up
@@ -111,6 +115,9 @@ def test_the_drain_goes_on_while_the_recorder_makes_progress_and_stops_when_it_s
     assert up.Twin.drain(stuck, period=10)["viz"]["stats"]["paired"] == 99
     assert 0.2 <= time.monotonic() - t < 2
     assert "no progress for 0.2 s" in capsys.readouterr().out
+    done = _Draining([(100, 99, 100, 100)], waiting=0)
+    up.Twin.drain(done, period=10)
+    assert done.polls == 2 and "no progress" not in capsys.readouterr().out
     abort = threading.Event()
     abort.set()
     assert up.Twin.drain(_Draining([(100, 1, 100, 1)]), abort) == {}

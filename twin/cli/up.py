@@ -443,10 +443,13 @@ class Twin:
             time.sleep(READY_POLL)
 
     def drain(self, abort: Any = None, period: float = 5.0) -> dict[str, dict[str, Any]]:
-        """Wait until the recorder and the monitor have paired every state block they received, for as long as they
-        make progress (see :data:`DRAIN_STALL_S`) and ``abort`` (a threading.Event) is not set; a progress line
-        every ``period`` s. Returns the nodes' last info replies."""
+        """Wait until the recorder and the monitor have paired every state block they received, or have nothing
+        left to work on (their counts unchanged and no sample waiting in any node's inboxes over two polls: the blocks
+        still unpaired then have no partner coming), for as long as they make progress (see :data:`DRAIN_STALL_S`)
+        and ``abort`` (a threading.Event) is not set; a progress line every ``period`` s. Returns the nodes' last
+        info replies."""
         last: tuple = ()
+        was_idle = False
         info: dict[str, dict[str, Any]] = {}
         moved = time.monotonic()  # when the counts last changed
         next_line = moved + period
@@ -466,8 +469,10 @@ class Twin:
             if "monitor" in info and "per_bearing" not in info["monitor"]["stats"]:
                 m = info["monitor"]["stats"]
                 now += (m["received"]["state"], m["paired"])
-            if all(now[i] == now[i + 1] for i in range(0, len(now), 2)) and now == last:
+            idle = "infer" in info and all(doc["stats"].get("waiting", 1) == 0 for doc in info.values())
+            if now == last and (all(now[i] == now[i + 1] for i in range(0, len(now), 2)) or idle and was_idle):
                 break
+            was_idle = idle
             if now != last:
                 moved = t
             elif t - moved > DRAIN_STALL_S:

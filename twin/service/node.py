@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from types import TracebackType
 
+import orjson
 import zenoh
 
 from twin.errors import TwinError
@@ -108,10 +109,22 @@ class NodeRuntime:
                 self._publishers[kind] = SignedPublisher(pub, key_expr, self.auth, probe)
             token = self.session.liveliness().declare_token(self.liveliness_key)
             stack.callback(token.undeclare)
-            queryable = zenoh_io.serve_info(self.session, self.bearing_id, self._info)
+            queryable = zenoh_io.serve_info(self.session, self.bearing_id, self._info_reply)
             stack.callback(queryable.undeclare)
             self._stack = stack.pop_all()
         return self
+
+    def waiting(self) -> int:
+        """Samples in this node's inboxes that it has not taken yet (how far behind its streams it is)."""
+        boxes = {id(i.mailbox): i.mailbox for i in self._inboxes.values()}
+        return sum(len(box) for box in boxes.values())
+
+    def _info_reply(self) -> bytes:
+        """The node's twin/info reply with ``waiting`` (:meth:`waiting`) added to its stats."""
+        doc = orjson.loads(self._info())
+        if isinstance(doc.get("stats"), dict):
+            doc["stats"]["waiting"] = self.waiting()
+        return orjson.dumps(doc)
 
     def _lower_once_caught_up(self) -> None:
         """Take the process's deferred lower priority (priority.pending) once every mailbox is nearly empty."""

@@ -226,6 +226,9 @@ class Mailbox:
         self.lock = threading.Condition()
         self._below: tuple[int, Callable[[], None]] | None = None
 
+    def __len__(self) -> int:
+        return len(self._items)
+
     def when_below(self, level: int, callback: Callable[[], None]) -> None:
         """Call ``callback`` once, from the reader's :meth:`get`, when at most ``level`` samples are left waiting."""
         with self.lock:
