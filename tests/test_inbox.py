@@ -214,6 +214,48 @@ def test_a_sample_torn_in_delivery_is_replaced_by_its_cached_copy_and_the_stream
             assert len(diagnosed) == len(torn) and all("failed its check as it arrived" in m for m in diagnosed)
 
 
+def test_a_repair_query_that_goes_unanswered_is_sent_again(monkeypatch):
+    """A repair's first query reaches no cache and stays open (sent to a queryable that holds it, as a closing link
+    swallows a query sent while it still looked up): after REPAIR_QUERY_S the inbox asks again, the publisher's cache
+    answers, and the torn block is replaced by its cached copy, in order; two repair queries in all."""
+    from twin.service.auth import Authenticator, new_key
+    from twin.service.node import SignedPublisher
+
+    monkeypatch.setattr(zenoh_io, "REPAIR_QUERY_S", 0.5)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    auth = Authenticator(new_key())
+    key = "test/swallowed/b0"
+    held: list = []
+
+    class _FirstRepairLost(_CountingInbox):
+        def _ask(self, selector, samples, timeout=zenoh_io.HISTORY_TIMEOUT_S):
+            if "_sn=" in selector and not getattr(self, "asked", 0):  # the first repair query: into the void
+                selector = "test/void/@adv/**?" + selector.split("?", 1)[1]
+            return super()._ask(selector, samples, timeout)
+
+    with router(port), session(ep) as s_pub, session(ep) as s_sub, session(ep) as s_hole:
+        hole = s_hole.declare_queryable("test/void/@adv/**", held.append)  # holds every query, answers none
+        pub = SignedPublisher(zenoh_io.advanced_publisher(s_pub, key, 100), key, auth)
+        inbox = _FirstRepairLost(s_sub, key, history=100, verify=_torn_on_first_sight(auth, {5}, False))
+        time.sleep(0.5)
+        for k in range(20):
+            pub.put(str(k).encode())
+        t = time.monotonic()
+        got: list[int] = []
+        while len(got) < 20:
+            s = inbox.get(timeout=zenoh_io.REPAIR_TIMEOUT_S + 3)
+            assert s is not None, f"lost after {got}"
+            got.append(int(s.payload))
+        waited, swallowed = time.monotonic() - t, len(held)
+        inbox.close()
+        pub.undeclare()
+        held.clear()
+        hole.undeclare()
+    assert got == list(range(20))
+    assert (inbox.repaired, inbox.asked, swallowed) == (1, 2, 1) and waited >= 0.5
+
+
 def test_samples_of_a_publisher_that_never_passed_the_check_are_not_fetched_again():
     """A publisher signing with another run's key: every block fails the check, none is asked for again (``repaired``
     0, no repair query), and all 20 go on, in order, for the node to reject."""
@@ -270,3 +312,31 @@ def test_a_received_sample_is_a_copy_of_what_was_put_with_its_publisher_and_sequ
     assert all(type(r.payload) is bytes for r in got)
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.payload = b"changed"
+
+
+def test_a_full_mailbox_takes_samples_without_waiting_while_a_repair_runs():
+    """A full 2-sample mailbox holds up a put (Zenoh's delivering thread); inside unbounded() (a repair waiting for
+    its replies, which come through that thread) the waiting put and the next ones go in at once; after it, a put
+    waits again until the reader takes one."""
+    box = zenoh_io.Mailbox(capacity=2)
+    item = zenoh_io.Received("k", b"", None, "", None)
+    box.put(item, lambda: False)
+    box.put(item, lambda: False)
+    waiting = threading.Thread(target=box.put, args=(item, lambda: False), daemon=True)
+    waiting.start()
+    waiting.join(0.3)
+    assert waiting.is_alive() and len(box) == 2
+    with box.unbounded():
+        waiting.join(2.0)
+        assert not waiting.is_alive()
+        for _ in range(5):
+            box.put(item, lambda: False)
+        assert len(box) == 8
+    late = threading.Thread(target=box.put, args=(item, lambda: False), daemon=True)
+    late.start()
+    late.join(0.3)
+    assert late.is_alive()
+    while len(box) > 1:
+        box.get(timeout=0)
+    late.join(2.0)
+    assert not late.is_alive() and len(box) == 2

@@ -9,6 +9,7 @@ unless a ``--zenoh-config`` file says so.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import re
@@ -172,11 +173,20 @@ HISTORY_LIVE_WAIT_S = 1.0
 #: samples an inbox's own mailbox holds before Zenoh's delivering thread waits for the reader
 INBOX_CAPACITY = 4096
 #: s a repair (a sample that failed its check, fetched again from its publisher's cache) keeps asking while no cache
-#: answers, every REPAIR_RETRY_S s at most: the link that tore the sample is closing, and a query sent before the
-#: session has connected again finds no cache (benchmarks/bench_link_close.py). The reader waits meanwhile; the samples
-#: behind it wait in order
+#: answers, every REPAIR_RETRY_S s at most, counted from when its session is connected (see REPAIR_DISCONNECTED_S):
+#: the link that tore the sample is closing, and a query sent before the session has connected again finds no cache
+#: (benchmarks/bench_link_close.py). The reader waits meanwhile; the samples behind it wait in order
 REPAIR_TIMEOUT_S = 5.0
 REPAIR_RETRY_S = 0.2
+#: s one repair query may wait for its answer before it is sent again: a query sent while the closing link still
+#: looked up goes down with it and is never answered (bench_link_close.py on the slowed 2-core machine: the one
+#: query of a 5 s repair waited out its whole timeout while the session had long connected again). A cache on a
+#: live link answers in milliseconds
+REPAIR_QUERY_S = 1.0
+#: s a repair goes on waiting, at most, while this session has no router or peer to ask: the link that tore the
+#: sample has closed and the session has not connected again (in bench_link_close.py on the slowed 2-core machine
+#: that took longer than REPAIR_TIMEOUT_S; nothing else can arrive meanwhile, so the wait costs the reader nothing)
+REPAIR_DISCONNECTED_S = 30.0
 #: repairs of one publisher that may fail in a row before its samples go on unrepaired until one passes again (each
 #: failed repair cost the reader up to REPAIR_TIMEOUT_S)
 MAX_FAILED_REPAIRS = 3
@@ -225,6 +235,8 @@ class Mailbox:
         self._items: deque[Received] = deque()
         self.lock = threading.Condition()
         self._below: tuple[int, Callable[[], None]] | None = None
+        #: repairs in progress (see :meth:`unbounded`)
+        self._repairs = 0
 
     def __len__(self) -> int:
         return len(self._items)
@@ -235,14 +247,30 @@ class Mailbox:
             self._below = (int(level), callback)
 
     def put(self, sample: Received, closed: Callable[[], bool]) -> None:
-        """Append one sample; waits while the mailbox is full, but never once ``closed()`` is true."""
+        """Append one sample; waits while the mailbox is full (unless a repair is in progress), but never once
+        ``closed()`` is true."""
         with self.lock:
-            while len(self._items) >= self.capacity:
+            while len(self._items) >= self.capacity and not self._repairs:
                 if closed():
                     return
                 self.lock.wait(0.1)
             self._items.append(sample)
             self.lock.notify_all()
+
+    @contextlib.contextmanager
+    def unbounded(self) -> Iterator[None]:
+        """While the block runs, :meth:`put` takes every sample without waiting: a repair's reader waits for its
+        query's replies, which Zenoh delivers on the same link as the samples, so a full mailbox that held up
+        Zenoh's delivering thread would hold up the replies too (bench_link_close.py: every repair query timed out
+        while the stalled stream filled the mailbox again)."""
+        with self.lock:
+            self._repairs += 1
+            self.lock.notify_all()
+        try:
+            yield
+        finally:
+            with self.lock:
+                self._repairs -= 1
 
     def extend(self, samples: list[Received]) -> None:
         """Append recovered samples, all of them (the caller holds :attr:`lock`)."""
@@ -294,7 +322,9 @@ class Inbox:
     arrive with its bytes corrupted (``benchmarks/bench_link_close.py``: one per closure), and zenoh.ext counts it as
     received, so never fetches it again. :meth:`get` checks every sample it hands out; one that fails, from a
     publisher that has passed before, is fetched again from that publisher's cache by its sequence number (the reader
-    waits, up to :data:`REPAIR_TIMEOUT_S`; the samples behind it stay in order) and the cached copy takes its place
+    waits, up to :data:`REPAIR_TIMEOUT_S` once its session is connected again, while the mailbox takes what arrives
+    meanwhile without holding up Zenoh, whose delivering thread also brings the replies; the samples behind it stay in
+    order) and the cached copy takes its place
     if it passes (counted in :attr:`repaired`); else the sample goes on as it came, for the node's own check to
     reject. Samples of publishers that never passed (a forger's) are never fetched again, nor those of a publisher
     whose last :data:`MAX_FAILED_REPAIRS` repairs failed, until one of its samples passes again.
@@ -385,10 +415,11 @@ class Inbox:
                         time.monotonic() - sample.arrived)
         if src is None or self._trusted.get(src[0], MAX_FAILED_REPAIRS) >= MAX_FAILED_REPAIRS or self._closed:
             return sample
-        good = self._fetch_again(sample, src)
+        with self._box.unbounded():
+            good = self._fetch_again(sample, src)
         if good is None:
             self._trusted[src[0]] += 1
-            log.warning("%s: a sample failed its check and its publisher's cache had no good copy of it (sn %d); "
+            log.warning("%s: a sample failed its check and no good copy of it came from its publisher's cache (sn %d); "
                         "passing it on as it came", sample.key_expr, src[1])
             return sample
         self._trusted[src[0]] = 0
@@ -399,19 +430,42 @@ class Inbox:
 
     def _fetch_again(self, sample: Received, src: tuple[Source, int]) -> Received | None:
         """The sample ``src`` (publisher, sn) from its publisher's cache if it passes ``verify``; asks again while no
-        cache answers, up to :data:`REPAIR_TIMEOUT_S`; None without a good copy."""
+        cache answers (each query waits :data:`REPAIR_QUERY_S` at most), up to :data:`REPAIR_TIMEOUT_S`; None without a
+        good copy."""
         assert self._verify is not None
         (zid, eid), sn = src
         key = sample.key_expr
-        deadline = time.monotonic() + REPAIR_TIMEOUT_S
+        start = time.monotonic()
+        deadline = start + REPAIR_TIMEOUT_S
+        asked = 0
         while not self._closed and (left := deadline - time.monotonic()) > 0:
-            t = time.monotonic()
-            replies = [r for r in self._collect(self._ask(f"{key}/@adv/pub/{zid}/{eid}/**?_sn={sn}..{sn}", 1, left),
-                                                left) if r.source == src and r.key_expr == key]
+            if not self._connected():  # no one to ask: the timeout starts again once the session is back
+                deadline = min(max(deadline, time.monotonic() + REPAIR_TIMEOUT_S), start + REPAIR_DISCONNECTED_S)
+                time.sleep(min(REPAIR_RETRY_S, left))
+                continue
+            t, wait = time.monotonic(), min(left, REPAIR_QUERY_S)
+            asked += 1
+            replies = [r for r in self._collect(self._ask(f"{key}/@adv/pub/{zid}/{eid}/**?_sn={sn}..{sn}", 1, wait),
+                                                wait, quiet=True) if r.source == src and r.key_expr == key]
             if replies:  # the cache answered: its copy is good or there is none
-                return next((r for r in replies if self._verify(r)), None)
+                if asked > 1:
+                    log.info("%s: the cache answered repair query %d for sn %d", key, asked, sn)
+                good = next((r for r in replies if self._verify(r)), None)
+                if good is None:
+                    log.warning("%s: the cache's copy of sn %d failed the check too", key, sn)
+                return good
             time.sleep(max(0.0, min(REPAIR_RETRY_S - (time.monotonic() - t), deadline - time.monotonic())))
+        log.warning("%s: no cache answered %d repair queries for sn %d in %.1f s", key, asked, sn,
+                    time.monotonic() - start)
         return None
+
+    def _connected(self) -> bool:
+        """Whether this inbox's session has a router or a peer to send a query to."""
+        try:
+            info = self._session.info
+            return bool(info.routers_zid() or info.peers_zid())
+        except zenoh.ZError:  # a closing session
+            return False
 
     def _ask(self, selector: str, samples: int, timeout: float = HISTORY_TIMEOUT_S) -> tuple[Any, float] | None:
         """Send a history query (replies into a channel with room for ``samples`` per key, for ``timeout`` s); None if
@@ -425,13 +479,15 @@ class Inbox:
             return None
         return channel, time.monotonic()
 
-    def _collect(self, query: tuple[Any, float] | None, timeout: float = HISTORY_TIMEOUT_S) -> list[Received]:
+    def _collect(self, query: tuple[Any, float] | None, timeout: float = HISTORY_TIMEOUT_S,
+                 quiet: bool = False) -> list[Received]:
         """The samples on this inbox's key that answered ``query`` (waits until every cache answered, or ``timeout``,
         the query's).
 
         The replies wait in a channel (held by Zenoh, without Python's lock): a Python callback per reply ran at the
         node's pace, and a restarted recorder at nice 19 on a busy machine got only the oldest part of a 10 kHz
-        history before the query's timeout cut it off (a gap of 1 655 blocks)."""
+        history before the query's timeout cut it off (a gap of 1 655 blocks). ``quiet``: no warning when the timeout
+        cuts it off (a repair's query, which is sent again)."""
         if query is None:
             return []
         channel, t = query
@@ -444,7 +500,7 @@ class Inbox:
         except zenoh.ZError as exc:
             log.warning("history replies on %s failed: %s; going on with %d sample(s)", self._key_expr, exc,
                         len(replies))
-        if time.monotonic() - t >= timeout:
+        if time.monotonic() - t >= timeout and not quiet:
             log.warning("the caches did not all answer a history query on %s within %.0f s; going on with %d "
                         "sample(s)", self._key_expr, timeout, len(replies))
         return replies
