@@ -100,3 +100,46 @@ def test_row_nanmedian_equals_numpys_nanmedian():
     x[0, 3] = 2.5  # one number: itself
     assert row_nanmedian(x)[0] == 2.5
     np.testing.assert_array_equal(row_nanmedian(x), np.nanmedian(x, axis=1))
+
+
+def test_catching_up_pauses_the_drawing_and_the_sensor_panels_only(tmp_path):
+    """Ten blocks with the recorder catching up during blocks 3-6: those four draw nothing and add no sensor-panel
+    rows, but are paired, their series, residuals and errors recorded in full; two TextLog entries on recorder/log
+    say when it paused and resumed."""
+    from test_recorder import timed
+
+    from viz import recorder as vr
+
+    rec = Recorder(CFG10K, "b0", tmp_path / "c.rrd")
+    for s in range(10):
+        rec.catch_up(3 <= s <= 6, "test")
+        for m in messages(CFG10K, s, loads_under(CFG10K, CFG10K.roller_angles() + 0.01 * s, 3000.0 + s),
+                          cage=0.01 * s, speed=300.0):
+            rec.add(m)
+    rec.close()
+    path = tmp_path / "c.rrd"
+    assert (rec.paired, rec.drawings, rec.caught_up_blocks) == (10, 6, 4)
+    assert rec.stats()["catching_up"] is False and rec.stats()["caught_up_blocks"] == 4
+    for entity in ("residual/inner", f"{roller_entity(8)}/pred", "error/median_loaded_pct"):
+        assert len(scalars(path, entity)[0]) == 10 * N, entity
+    t, _ = scalars(path, f"{vr.SENSORS}/outer_y_um/measured")
+    blocks = set(np.floor(t / (N * 1e-4) + 1e-9).astype(int).tolist())
+    assert blocks == {0, 1, 2, 7, 8, 9}
+    texts = [v for _, v in timed(path, "recorder/log", "TextLog:text")]
+    assert len(texts) == 2 and "paused" in str(texts[0]) and "resumed" in str(texts[1])
+
+
+def test_the_recorder_node_catches_up_above_its_backlog_limit_and_resumes_once_nearly_empty(tmp_path):
+    """RecorderNode.pace: more than RECORD_CATCH_UP_ABOVE samples waiting starts catching up; it goes on until at most
+    RECORD_CATCH_UP_BELOW wait, and does not start again at the limit itself."""
+    from twin.service import defaults
+    from viz.node import RecorderNode
+
+    node = RecorderNode(None, CFG10K, Recorder(CFG10K, "b0", tmp_path / "p.rrd"))
+    hi, lo = defaults.RECORD_CATCH_UP_ABOVE, defaults.RECORD_CATCH_UP_BELOW
+    seen = []
+    for waiting in (hi, hi + 1, hi // 2, lo + 1, lo, hi):
+        node.pace(waiting)
+        seen.append(node.recorder.catching_up)
+    node.recorder.close()
+    assert seen == [False, True, True, True, False, False]

@@ -44,6 +44,20 @@ class RecorderNode:
                     "rejected_total": self.rejects.total, "authenticated": self.auth.enabled,
                     "uptime_s": time.time() - self.started}
 
+    def pace(self, waiting: int) -> None:
+        """Catch up without the drawing and the sensor panels while more than RECORD_CATCH_UP_ABOVE samples wait
+        (``waiting``), until at most RECORD_CATCH_UP_BELOW do (:meth:`viz.recorder.Recorder.catch_up`)."""
+        rec = self.recorder
+        if not rec.catching_up and waiting > defaults.RECORD_CATCH_UP_ABOVE or \
+                rec.catching_up and waiting <= defaults.RECORD_CATCH_UP_BELOW:
+            with self._lock:
+                rec.catch_up(not rec.catching_up, f"{waiting} samples waiting")
+            if rec.catching_up:
+                log.warning("behind its streams (%d samples waiting): drawing and sensor panels paused until it has "
+                            "caught up", waiting)
+            else:
+                log.info("caught up (%d samples waiting): drawing and sensor panels resumed", waiting)
+
     def _info(self) -> bytes:
         return wire.info_payload("viz", self.bearing_id, self.cfg, None, self.stats())
 
@@ -91,6 +105,7 @@ class RecorderNode:
                     sample = inbox.get(timeout=0.1)
                     if sample is not None:
                         self.handle(sample.key_expr, sample.payload, sample.attachment)
+                        self.pace(len(inbox.mailbox))
                     if stats_tick.due():
                         st = self.stats()
                         log.info("blocks %s, paired %d, unpaired %d, missed %s, median error %s %%, rejected %d",

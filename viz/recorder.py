@@ -325,6 +325,9 @@ class Recorder:
         # the sensor panels pair a state block's measured positions with the truth and ring_forces of its key
         self._sense_state: dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.last_baseline_error_pct: float | None = None
+        #: catching up (see :meth:`catch_up`): the drawing and the sensor panels pause, everything else is recorded
+        self.catching_up = False
+        self.caught_up_blocks = 0  # blocks paired while catching up (no drawing, no sensor panels)
         self._static()
 
     def _open(self, spawn: bool = False) -> None:
@@ -562,10 +565,24 @@ class Recorder:
         while len(d) > MAX_PENDING:  # a partner that never comes (e.g. no inference node): drop the oldest
             d.pop(next(iter(d)))
 
+    def catch_up(self, on: bool, why: str = "") -> None:
+        """Pause (``on``) or resume the drawing and the sensor panels, about 40 % of the recording's own work at
+        10 kHz, while the node is behind its streams; the series, residuals, errors, pairing and health documents go
+        on in full. Each change is a ``TextLog`` entry on ``recorder/log`` (``why`` says what decided it)."""
+        if on == self.catching_up:
+            return
+        self.catching_up = on
+        what = "behind: drawing and sensor panels paused" if on else "caught up: drawing and sensor panels resumed"
+        self.rec.set_time(TIMELINE, duration=self._t_end)
+        self.rec.log("recorder/log", rr.TextLog(f"t = {self._t_end:.2f} s: {what}{f' ({why})' if why else ''}",
+                                                level="WARN" if on else "INFO"))
+
     def _draw_if_ready(self, key: tuple[str, int]) -> None:
         if key in self._draw_state and key in self._draw_loads:
             ang, f_ext = self._draw_state.pop(key)
             q, t = self._draw_loads.pop(key)
+            if self.catching_up:
+                return
             if self.draw_rate is not None and 0 <= t - self._last_drawing_t < 1.0 / self.draw_rate:
                 return  # at most draw_rate drawings per stream second (a restart's earlier t draws at once)
             self._last_drawing_t = t
@@ -625,7 +642,9 @@ class Recorder:
         self._series("residual/inner", t, truth["ir_force"] - rings["ir_force"])
         self._series("residual/outer", t, truth["or_force"] - rings["or_force"])
         measured = self._sense_state.pop(key, None)
-        if measured is not None:
+        if self.catching_up:
+            self.caught_up_blocks += 1
+        elif measured is not None:
             self._sensors(measured, truth, loads, rings, t, keep)
 
     def _sensors(self, measured: tuple[np.ndarray, np.ndarray, np.ndarray], truth: wire.Message,
@@ -743,14 +762,15 @@ class Recorder:
     # -- bookkeeping ----------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         """Counters: blocks logged per kind, paired / unpaired / pending, missed, duplicates (and the sequence
-        rejects per reason), drawings, last error %."""
+        rejects per reason), drawings, catching up and the blocks paired so, last error %."""
         return {"blocks": dict(self.counts), "paired": self.paired, "unpaired": self.unpaired,
                 "pending": {k: len(v) for k, v in self._pending.items()},
                 "missed_blocks": {k: t.missed for k, t in self.trackers.items()},
                 "duplicates": self.duplicates, "seq_rejected": dict(self.seq_rejects.counts),
                 "restarts": self.trackers["state"].restarts, "streams": len(self._epochs),
                 "drawings": self.drawings, "documents": dict(self.documents), "segments": list(self.segments),
-                "column_batches": self.column_batches,
+                "column_batches": self.column_batches, "catching_up": self.catching_up,
+                "caught_up_blocks": self.caught_up_blocks,
                 "paired_seqs": {s: r.ranges for s, r in self.paired_seqs.items()},
                 "error_median_loaded_pct": self.last_error_pct, "path": str(self.path) if self.path else None}
 

@@ -58,6 +58,11 @@ SEGMENT_S = 60.0
 RECORD_SERIES_RATE = 1000.0
 RECORD_DRAW_RATE = 25.0
 RECORD_FLUSH = 0.25
+#: samples waiting in the recorder's inbox above which it catches up without the drawing and the sensor panels (2 s
+#: of the default stream's 400 samples a second; they cost 0.7 of its 1.6 ms per block set, an ad-hoc timing on the
+#: slow host of 2026-12-20), and at or below which it resumes them
+RECORD_CATCH_UP_ABOVE = 800
+RECORD_CATCH_UP_BELOW = 64
 #: nice value twin up gives the recorder and the monitor (twin.service.priority): on a busy machine they yield the CPU
 #: to the latency path (simulator, router, inference node) and catch up from their queues. bench_live 30 s at 10 kHz
 #: on the 2-core machine: state->roller_loads p99 36-54 ms with every node at 0, 10.5 ms with these two at 19. A
