@@ -48,11 +48,11 @@ class RecorderNode:
         """Catch up without the drawing and the sensor panels while more than RECORD_CATCH_UP_ABOVE samples wait
         (``waiting``), until at most RECORD_CATCH_UP_BELOW do (:meth:`viz.recorder.Recorder.catch_up`)."""
         rec = self.recorder
-        if not rec.catching_up and waiting > defaults.RECORD_CATCH_UP_ABOVE or \
-                rec.catching_up and waiting <= defaults.RECORD_CATCH_UP_BELOW:
+        behind = waiting > (defaults.RECORD_CATCH_UP_BELOW if rec.catching_up else defaults.RECORD_CATCH_UP_ABOVE)
+        if behind != rec.catching_up:
             with self._lock:
-                rec.catch_up(not rec.catching_up, f"{waiting} samples waiting")
-            if rec.catching_up:
+                rec.catch_up(behind, f"{waiting} samples waiting")
+            if behind:
                 log.warning("behind its streams (%d samples waiting): drawing and sensor panels paused until it has "
                             "caught up", waiting)
             else:

@@ -114,10 +114,13 @@ class NodeRuntime:
             self._stack = stack.pop_all()
         return self
 
+    def _mailboxes(self) -> list[zenoh_io.Mailbox]:
+        """The distinct mailboxes of this node's inboxes (merged inboxes share one)."""
+        return list({id(i.mailbox): i.mailbox for i in self._inboxes.values()}.values())
+
     def waiting(self) -> int:
         """Samples in this node's inboxes that it has not taken yet (how far behind its streams it is)."""
-        boxes = {id(i.mailbox): i.mailbox for i in self._inboxes.values()}
-        return sum(len(box) for box in boxes.values())
+        return sum(len(box) for box in self._mailboxes())
 
     def _info_reply(self) -> bytes:
         """The node's twin/info reply with ``waiting`` (:meth:`waiting`) added to its stats."""
@@ -131,7 +134,7 @@ class NodeRuntime:
         catch_up = priority.pending
         if catch_up is None or catch_up.applied:
             return
-        boxes = list({id(i.mailbox): i.mailbox for i in self._inboxes.values()}.values())
+        boxes = self._mailboxes()
         if not boxes:
             catch_up.caught_up()
             return

@@ -190,8 +190,8 @@ REPAIR_DISCONNECTED_S = 30.0
 #: repairs of one publisher that may fail in a row before its samples go on unrepaired until one passes again (each
 #: failed repair cost the reader up to REPAIR_TIMEOUT_S)
 MAX_FAILED_REPAIRS = 3
-#: samples per inbox that fail ``verify``, from publishers that passed it before, whose log line says how they
-#: arrived (see Inbox._diagnosis)
+#: samples per inbox that fail ``verify``, from publishers that passed it before, whose failure is logged (its size
+#: and how long it waited); later ones are counted by the node's own check
 DIAGNOSED_FAILURES = 20
 
 Source = tuple[str, int]  # an advanced publisher: (zid, eid)
@@ -324,10 +324,10 @@ class Inbox:
     publisher that has passed before, is fetched again from that publisher's cache by its sequence number (the reader
     waits, up to :data:`REPAIR_TIMEOUT_S` once its session is connected again, while the mailbox takes what arrives
     meanwhile without holding up Zenoh, whose delivering thread also brings the replies; the samples behind it stay in
-    order) and the cached copy takes its place
-    if it passes (counted in :attr:`repaired`); else the sample goes on as it came, for the node's own check to
-    reject. Samples of publishers that never passed (a forger's) are never fetched again, nor those of a publisher
-    whose last :data:`MAX_FAILED_REPAIRS` repairs failed, until one of its samples passes again.
+    order) and the cached copy takes its place if it passes (counted in :attr:`repaired`); else the sample goes on as
+    it came, for the node's own check to reject. Samples of publishers that never passed (a forger's) are never
+    fetched again, nor those of a publisher whose last :data:`MAX_FAILED_REPAIRS` repairs failed, until one of its
+    samples passes again.
 
     Every sample is copied out of Zenoh's buffers as it arrives (:class:`Received`), and the check, the node and the
     recording read that copy. (With the check on arrival and the node reading Zenoh's sample later, one 600 s run on
