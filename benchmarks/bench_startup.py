@@ -9,9 +9,10 @@ Two measurements, each ``--repeat`` times in fresh processes (the median and the
   ``twin/roller_loads/b0`` message an outside Zenoh client receives (the first published estimate);
 * the inference node's start-up in a fresh interpreter, step by step as ``twin-infer`` runs it: the
   interpreter itself (``python -c pass``), importing the node module (numpy, Zenoh, the wire contract),
-  importing torch, loading the shipped model (JSON + safetensors + the torch modules), and the
-  warm-up prediction (numba loads the fused kernel from its cache; the first use on a machine compiles
-  it, about 13 s, which this benchmark excludes by warming the cache first).
+  loading the shipped model (JSON and safetensors read with numpy, numba imported, the fused pass
+  packed: no torch, which the split says), and the warm-up prediction (numba loads the fused kernel
+  from its cache; the first use on a machine compiles it, about 13 s, which this benchmark excludes by
+  warming the cache first).
 
 The load average is printed before and after (the machine may be shared).
 """
@@ -31,12 +32,9 @@ import zenoh
 
 #: the inference node's start-up, step by step, in a fresh interpreter; prints one JSON line of seconds
 SPLIT = r"""
-import json, time
+import json, sys, time
 t = [time.perf_counter()]
 import infer_node.node as node
-t.append(time.perf_counter())
-import torch
-torch.set_num_threads(1)
 t.append(time.perf_counter())
 from twin.service import defaults
 est = node.load_estimator(defaults.MODEL)
@@ -44,8 +42,10 @@ t.append(time.perf_counter())
 from twin.config import BearingConfig
 node.InferNode(None, BearingConfig(), est).warm_up()
 t.append(time.perf_counter())
-names = ("import the node (numpy, zenoh, wire)", "import torch", "load the model", "warm-up prediction")
-print(json.dumps({k: b - a for k, a, b in zip(names, t, t[1:])}))
+names = ("import the node (numpy, zenoh, wire)", "load the model (numpy, numba; packs the fused pass)",
+         "warm-up prediction")
+steps = {k: b - a for k, a, b in zip(names, t, t[1:])}
+print(json.dumps({**steps, "torch imported": float("torch" in sys.modules)}))
 """
 
 
@@ -136,7 +136,10 @@ def main() -> None:
         print(f"  {names[k]:<45} {med:6.2f} s ({lo:.2f} - {hi:.2f})")
     print("inference node (a fresh interpreter, step by step):")
     for k, (med, lo, hi) in out["infer_node"].items():
-        print(f"  {k:<45} {med:6.3f} s ({lo:.3f} - {hi:.3f})")
+        if k == "torch imported":
+            print(f"  {'torch imported':<45} {'in every run' if lo else 'in some runs' if hi else 'never'}")
+        else:
+            print(f"  {k:<45} {med:6.3f} s ({lo:.3f} - {hi:.3f})")
     print(f"load average after {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
 
 

@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"a shipped model ('small', 6x faster, or 'default', the most accurate) or a model path "
                         f"(default {defaults.MODEL})")
     p.add_argument("--threads", type=int, default=1, metavar="N",
-                   help="torch intra-op threads (default 1: the other nodes need the other core)")
+                   help="torch intra-op threads, for a model the fused pass does not cover "
+                        "(default 1: the other nodes need the other core)")
     p.add_argument("--estimator", choices=METHODS, default=DEFAULT_METHOD,
                    help="state estimator in front of the model (default %(default)s: the bearing's equations; raw: "
                         "the readings as they come, the baseline)")
@@ -62,11 +63,8 @@ def resume_point(text: str) -> tuple[str, int]:
 def _run(args: argparse.Namespace) -> int:
     if args.bearing_id is not None and args.select is not None:
         build_parser().error("--bearing-id serves one bearing, --select a fleet: give one of them")
-    import torch
-
-    torch.set_num_threads(max(1, args.threads))
     cfg = node_cli.bearing_config(args)
-    est = load_estimator(args.model)
+    est = load_estimator(args.model, args.threads)
     keys = node_cli.node_auth(args, "twin-infer")
     if args.bearing_id is None:
         select, bid = args.select or fleet.STATE_SELECTOR, args.name

@@ -62,11 +62,19 @@ class Estimator(Protocol):
         ...
 
 
-def load_estimator(spec: str) -> Estimator:
-    """A shipped model by name (``small``, ``default``) or a model path; TwinError if missing or corrupt."""
-    from twin.learn.estimator import BearingEstimator  # torch import only where inference runs
+def load_estimator(spec: str, threads: int = 1) -> Estimator:
+    """A shipped model by name (``small``, ``default``) or a model path; TwinError if missing or corrupt.
 
-    return BearingEstimator.load(spec)
+    The fused pass needs no torch; a model it does not cover (or ``TWIN_FAST_INFERENCE=0``) runs torch's
+    forward pass on ``threads`` intra-op threads."""
+    from twin.learn.estimator import BearingEstimator  # numba (or torch) only where inference runs
+
+    est = BearingEstimator.load(spec)
+    if not est.fast:
+        import torch
+
+        torch.set_num_threads(max(1, threads))
+    return est
 
 
 @functools.lru_cache(maxsize=MAX_BEARINGS)

@@ -100,7 +100,7 @@ def test_chunking_does_not_change_results(pair):
     for i, p in zip((0, 7, 12), single, strict=True):
         assert np.array_equal(p.roller_loads[0], full.roller_loads[i])
         assert np.array_equal(p.ir_force[0], full.ir_force[i])
-    ff = FastForward(new.model)
+    ff = FastForward.of_model(new.model)
     x = [np.ascontiguousarray(a) for a in s]
     outs = [ff(cfg.clearance, cfg.n_rollers, *x, ang, True, chunk=c) for c in (1, 3, 8, 64)]
     for o in outs[1:]:
@@ -121,7 +121,7 @@ def test_other_architectures(pair, turning, kw):
             p.add_(0.1 * torch.randn_like(p))
     model.eval()
     a, b = BearingEstimator(model, old.meta, fast=False), BearingEstimator(model, old.meta, fast=True)
-    assert b.fast and supports(model)
+    assert b.fast and supports(model.spec)
     t = turning
     args = (t.config, t.ir_pos, t.ir_vel, t.or_pos, t.or_vel, t.f_ext)
     assert_same(a.predict(*args, roller_angles=t.roller_angles), b.predict(*args, roller_angles=t.roller_angles),
@@ -136,11 +136,11 @@ def test_models_without_a_fused_pass_use_torch(pair):
     for spec in (ModelSpec(decoder="mlp"), ModelSpec(latent=40), ModelSpec(hidden=24)):
         model = LearnedBearingModel(spec, old.model.norm).eval()
         est = BearingEstimator(model, old.meta, fast=True)
-        assert not est.fast and not supports(model)
+        assert not est.fast and not supports(spec)
         p = est.predict(cfg, *s, roller_angles=ang)
         assert p.roller_loads.shape == (4, 15)
         with pytest.raises(ValueError, match="no fast path"):
-            FastForward(model)
+            FastForward.of_model(model)
 
 
 def test_escape_hatch(monkeypatch):
@@ -157,8 +157,8 @@ def test_escape_hatch(monkeypatch):
 
 def test_weights_changed_in_place_are_picked_up(turning):
     """An in-place weight update (as an optimiser step does) refreshes the fused pass's snapshot."""
-    a, b = BearingEstimator.load("default", fast=False), BearingEstimator.load("default", fast=True)
-    b.model = a.model  # one model behind both
+    a = BearingEstimator.load("default", fast=False)
+    b = BearingEstimator(a.model, a.meta, fast=True)  # one model behind both
     t = turning
     args = (t.config, t.ir_pos[:50], t.ir_vel[:50], t.or_pos[:50], t.or_vel[:50], t.f_ext[:50])
     kw = {"roller_angles": t.roller_angles[:50]}

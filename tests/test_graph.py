@@ -7,9 +7,9 @@ import torch
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
-from twin.learn.config import ModelSpec
+from twin.learn.config import OVERLAP_SCALE, ModelSpec
 from twin.learn.estimator import BearingEstimator
-from twin.learn.graph import OVERLAP_SCALE, build_graph, edge_targets, node_targets, topology
+from twin.learn.graph import build_graph, edge_targets, node_targets, topology
 from twin.learn.model import LearnedBearingModel, fit_normalization
 from twin.physics.static import static_solution
 

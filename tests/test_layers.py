@@ -14,6 +14,7 @@ private module.
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -150,6 +151,34 @@ def test_cli_import_is_light() -> None:
                                 cwd=ROOT).stdout.split())
     heavy = {"torch", "matplotlib", "numba", "scipy.optimize", "rerun"} & loaded
     assert not heavy, f"twin --help imports {sorted(heavy)}"
+
+
+SERVE = """
+import sys
+import numpy as np
+import infer_node.node as node
+from twin.config import BearingConfig
+from twin.service import defaults
+est = node.load_estimator(defaults.MODEL)
+node.InferNode(None, BearingConfig(), est).warm_up()
+from twin.learn.estimator import BearingEstimator
+from twin.physics.static import static_solution
+sol, z = static_solution(BearingConfig(), 13000.0), np.zeros((3, 2))
+ip, op, fe = (np.tile(a, (3, 1)) for a in (sol.ir_pos, sol.or_pos, sol.load))
+p = BearingEstimator.load("default").predict(BearingConfig(), ip, z, op, z, fe)
+assert 2000.0 < p.roller_loads.max() < 5000.0, p.roller_loads.max()
+print("torch" in sys.modules, est.fast)
+"""
+
+
+@pytest.mark.parametrize("fast", ["1", "0"])
+def test_serving_needs_no_torch(fast: str) -> None:
+    """The inference node's start-up and the shipped models' fused pass import no torch (it costs the node
+    1.3-1.5 s of start-up); with ``TWIN_FAST_INFERENCE=0`` the same script does (so the check can fail)."""
+    env = {**os.environ, "TWIN_FAST_INFERENCE": fast}
+    out = subprocess.run([sys.executable, "-c", SERVE], check=True, capture_output=True, text=True, cwd=ROOT,
+                         env=env).stdout.split()
+    assert out == (["False", "True"] if fast == "1" else ["True", "False"])
 
 
 def public_definitions(path: Path) -> list[str]:

@@ -232,8 +232,9 @@ def test_missing_and_corrupted_model_files(tmp_path):
     meta = json.loads((bad / "model.json").read_text())
     meta["spec"]["latent"] = 32
     (bad / "model.json").write_text(json.dumps(meta))
-    with pytest.raises(TwinError, match="weights do not match the architecture"):
-        BearingEstimator.load(bad / "model.json")
+    for fast in (True, False):  # the fused pass's numpy packing and torch's load_state_dict
+        with pytest.raises(TwinError, match="model.json: weights do not match the architecture"):
+            BearingEstimator.load(bad / "model.json", fast=fast)
     # weights that are not safetensors at all (hash updated so the format check is what fails)
     shutil.copytree(DEFAULT_MODEL, bad, dirs_exist_ok=True)
     (bad / "model.safetensors").write_bytes(b"\x80\x04K\x01.")  # a pickle

@@ -46,7 +46,7 @@ from twin.service.node_cli import (
     nice_value,
 )
 
-READY_TIMEOUT = 90.0  # s for the inference node to import torch and load the model
+READY_TIMEOUT = 90.0  # s for the nodes to import their libraries and the inference node to load its model
 #: the drain, once the simulator has stopped: the recorder and the monitor work down what is still queued for them
 #: for as long as they make progress (a twin that fell behind on a slowed machine finishes its recording instead of
 #: losing the tail), and it ends after DRAIN_STALL_S s without progress (READY_TIMEOUT while one restarts: a node

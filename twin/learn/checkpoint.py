@@ -13,15 +13,17 @@ from __future__ import annotations
 import json
 import os
 import platform
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from safetensors.torch import load_file, save_file
 
 from twin.errors import TwinError
 from twin.hashing import sha256_file
+
+if TYPE_CHECKING:
+    import torch
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -34,6 +36,8 @@ def _atomic_write_text(path: Path, text: str) -> None:
 def save_checkpoint(directory: str | Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any],
                     stem: str = "model") -> Path:
     """Write ``<stem>.safetensors`` and ``<stem>.json`` (meta plus the tensor file's SHA-256)."""
+    from safetensors.torch import save_file
+
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     weights = d / f"{stem}.safetensors"
@@ -56,8 +60,8 @@ def resolve_dir(path: str | Path, stem: str = "model") -> Path:
     return p
 
 
-def load_checkpoint(path: str | Path, stem: str = "model") -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """The tensors and JSON sidecar of ``<stem>``; TwinError if missing, corrupted or not safetensors."""
+def read_meta(path: str | Path, stem: str = "model") -> tuple[Path, dict[str, Any]]:
+    """The tensor file and the JSON sidecar of ``<stem>``, its SHA-256 checked; TwinError if missing or corrupted."""
     d = resolve_dir(path, stem)
     meta_path, weights = d / f"{stem}.json", d / f"{stem}.safetensors"
     for f in (meta_path, weights):
@@ -72,15 +76,37 @@ def load_checkpoint(path: str | Path, stem: str = "model") -> tuple[dict[str, to
     expected = meta.get("weights_sha256")
     if expected is not None and sha256_file(weights) != expected:
         raise TwinError(f"{weights} is corrupted: its SHA-256 does not match {meta_path.name}")
+    return weights, meta
+
+
+def load_arrays(path: str | Path, stem: str = "model") -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The tensors of ``<stem>`` as numpy arrays (no torch) and its JSON sidecar; the errors of :func:`read_meta`."""
+    from safetensors.numpy import load_file
+
+    weights, meta = read_meta(path, stem)
+    return _parse(load_file, weights), meta
+
+
+def load_checkpoint(path: str | Path, stem: str = "model") -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """The tensors and JSON sidecar of ``<stem>``; TwinError if missing, corrupted or not safetensors."""
+    from safetensors.torch import load_file
+
+    weights, meta = read_meta(path, stem)
+    return _parse(load_file, weights), meta
+
+
+def _parse(load_file: Callable[[str], dict[str, Any]], weights: Path) -> dict[str, Any]:
+    """``load_file(weights)``, a safetensors loader's errors as TwinError."""
     try:
-        tensors = load_file(str(weights))
+        return load_file(str(weights))
     except Exception as exc:  # safetensors raises its own error types for bad headers
         raise TwinError(f"{weights} is corrupted (not a safetensors file): {exc}") from exc
-    return tensors, meta
 
 
 def platform_info() -> dict[str, str]:
     """This machine's CPU model and library versions, for model cards (training is bit-reproducible on the same)."""
+    import torch
+
     cpu = ""
     try:
         for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
@@ -100,7 +126,7 @@ def optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tenso
     scalars: dict[str, dict[str, float]] = {}
     for pid, st in sd["state"].items():
         for k, v in st.items():
-            if isinstance(v, torch.Tensor):
+            if hasattr(v, "detach"):  # a tensor
                 tensors[f"optim.{pid}.{k}"] = v
             else:
                 scalars.setdefault(str(pid), {})[k] = v

@@ -13,6 +13,15 @@ from twin.errors import TwinError
 
 #: edge feature sets of the bearing graph (see :mod:`twin.learn.graph`)
 FEATURE_SETS = ("paper", "improved")
+#: node features of the bearing graph (:mod:`twin.learn.graph`): pos (2), vel (2), f_ext (2), one-hot type (3)
+NODE_FEATURES = 9
+#: edge features per feature set
+EDGE_FEATURES = {"paper": 3, "improved": 2}
+#: characteristic contact overlap (m) that scales the improved edge features: about the per-contact
+#: approach of the most loaded roller at 13 kN (8 um), so features stay O(1) from 0 to ~70 kN
+OVERLAP_SCALE = 1.0e-5
+#: epsilon of the network's LayerNorms (torch's default, stated so the fused pass uses the same)
+LAYER_NORM_EPS = 1e-5
 #: decoders of :class:`twin.learn.model.LearnedBearingModel`
 DECODERS = ("mlp", "power")
 #: F0 (N) of the training-Z trajectories held out for validation by default
@@ -48,6 +57,23 @@ DIAGNOSIS = (DiagnosisCase("outer_dent", "outer"), DiagnosisCase("inner_dent", "
 
 
 @dataclass(frozen=True)
+class GNNConfig:
+    """Sizes of :class:`twin.learn.network.EncodeProcessDecode`: input/output features and latent, hidden,
+    layer and block counts."""
+
+    node_in: int
+    edge_in: int
+    latent: int = 64
+    hidden: int = 64
+    #: hidden layers per MLP
+    mlp_layers: int = 2
+    #: processor blocks M
+    blocks: int = 2
+    edge_out: int = 2
+    node_out: int = 2
+
+
+@dataclass(frozen=True)
 class ModelSpec:
     """Architecture hyper-parameters (everything needed to rebuild the network)."""
 
@@ -77,6 +103,12 @@ class ModelSpec:
         if not isinstance(d, dict) or set(d) - known:
             raise TwinError(f"bad model spec {d!r}; keys must be among {sorted(known)}")
         return cls(**d)
+
+    def network(self) -> GNNConfig:
+        """The sizes of the network this spec builds (one edge output for the power decoder's log-load)."""
+        return GNNConfig(node_in=NODE_FEATURES, edge_in=EDGE_FEATURES[self.feature_set], latent=self.latent,
+                         hidden=self.hidden, mlp_layers=self.mlp_layers, blocks=self.blocks,
+                         edge_out=1 if self.decoder == "power" else 2, node_out=2)
 
 
 @dataclass(frozen=True)

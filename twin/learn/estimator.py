@@ -5,7 +5,8 @@ and ``twin evaluate`` use it; :mod:`twin.learn.model` holds the network it wraps
 ``predict`` runs the fused float32 pass of :mod:`twin.learn.fast` (the same predictions to float32
 rounding, several times faster) where it covers the model; ``BearingEstimator(..., fast=False)``,
 ``BearingEstimator.load(..., fast=False)`` or the environment variable ``TWIN_FAST_INFERENCE=0`` keep
-the torch model's own forward pass.
+the torch model's own forward pass. The fused pass reads the model file with numpy, so an estimator that
+runs it never imports torch unless :attr:`BearingEstimator.model` is asked for.
 """
 
 from __future__ import annotations
@@ -18,15 +19,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from twin.config import BearingConfig
 from twin.errors import ConfigError, TwinError
-from twin.learn.graph import Topology, build_graph, topology
-from twin.learn.model import LearnedBearingModel, ModelOutput, load_model
+from twin.learn.model_file import ModelFile, read_model_file
 
 if TYPE_CHECKING:
+    import torch
+
     from twin.learn.fast import FastForward
+    from twin.learn.model import LearnedBearingModel
 
 #: the models shipped with the package, by name (``BearingEstimator.load("default")``): ``default``, the most
 #: accurate (latent 64, 2 processor blocks), and ``small`` (latent 32, 1 block), about 6x faster, the live twin's
@@ -52,24 +54,16 @@ class Prediction:
     or_force: np.ndarray  # (n, 2) net force on the outer ring
 
 
-def roller_outputs(topo: Topology, out: ModelOutput, normals: torch.Tensor
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-roller readout of a model output (N): contact force on the outer ring (B, Z, 2), roller
-    load (B, Z) along e_j, inner-ring and outer-ring net force (B, 2) each; ``normals`` is the graphs'
-    (B, E, 2) (:attr:`GraphBatch.normals`).
-
-    The contact force averages the roller's two contacts (roller->outer and minus roller->inner).
-    """
-    z = topo.n_rollers
-    f = out.edge_forces
-    contact = 0.5 * (f[:, 2 * z:3 * z] - f[:, 0:z])  # roller->outer, minus roller->inner
-    loads = (contact * normals[:, 2 * z:3 * z].to(contact.dtype)).sum(-1)
-    return contact, loads, out.node_forces[:, topo.inner], out.node_forces[:, topo.outer]
+def _numpy(a: np.ndarray | torch.Tensor) -> np.ndarray:
+    """A C-contiguous float64 copy or view of an array or a (CPU or GPU) tensor."""
+    if hasattr(a, "detach"):  # a torch tensor
+        a = a.detach().cpu().numpy()
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _state(name: str, a: np.ndarray | torch.Tensor, n: int | None) -> np.ndarray:
     """A validated C-contiguous float64 (n, 2) state array (the errors of :func:`build_graph`)."""
-    t = np.ascontiguousarray(a.detach().cpu().numpy() if isinstance(a, torch.Tensor) else a, dtype=np.float64)
+    t = _numpy(a)
     if t.ndim != 2 or t.shape[1] != 2 or (n is not None and t.shape[0] != n):
         want = "(n, 2)" if n is None else f"({n}, 2)"
         raise TwinError(f"{name} must have shape {want}, got {tuple(t.shape)}")
@@ -80,7 +74,7 @@ def _state(name: str, a: np.ndarray | torch.Tensor, n: int | None) -> np.ndarray
 
 def _angles(a: np.ndarray | torch.Tensor, n: int, z: int) -> np.ndarray:
     """Validated C-contiguous float64 (n, Z) roller angles (the errors of :func:`build_graph`)."""
-    t = np.ascontiguousarray(a.detach().cpu().numpy() if isinstance(a, torch.Tensor) else a, dtype=np.float64)
+    t = _numpy(a)
     if t.shape != (n, z):
         raise TwinError(f"roller_angles must have shape ({n}, {z}) (samples, rollers), got {tuple(t.shape)}")
     if not np.isfinite(t).all():
@@ -100,29 +94,58 @@ class BearingEstimator:
     ``fast`` picks the fused float32 pass of :mod:`twin.learn.fast` (True), the torch model's forward
     (False), or None: the fused pass unless the environment sets ``TWIN_FAST_INFERENCE=0``. Models the
     fused pass does not cover (:func:`twin.learn.fast.supports`) always use torch; :attr:`fast` tells
-    which one runs. The fused pass snapshots the weights at its first prediction and again whenever a
-    parameter has been modified in place since.
+    which one runs. :meth:`load` packs the fused pass from the model file (numpy, no torch); an estimator
+    made from a torch model (or whose :attr:`model` was asked for) snapshots that model's weights at the
+    first prediction and again whenever a parameter has been modified in place since.
     """
 
-    def __init__(self, model: LearnedBearingModel, meta: dict[str, Any], fast: bool | None = None):
-        self.model = model
+    def __init__(self, model: LearnedBearingModel | None, meta: dict[str, Any], fast: bool | None = None, *,
+                 file: ModelFile | None = None):
+        if model is None and file is None:
+            raise TwinError("BearingEstimator needs a torch model or a model file")
+        self._model, self._file = model, file
         self.meta = meta
+        #: the architecture
+        self.spec = model.spec if model is not None else file.spec
         self.base_config = BearingConfig.from_dict(meta["base_config"])
         self.card: dict[str, Any] = dict(meta.get("card", {}))
-        self.model_id: str = f"gnn-{model.spec.feature_set}-v1-{meta.get('weights_sha256', '0' * 8)[:8]}"
+        self.model_id: str = f"gnn-{self.spec.feature_set}-v1-{meta.get('weights_sha256', '0' * 8)[:8]}"
         if fast is None:
             fast = os.environ.get(FAST_ENV, "1").strip() != "0"
-        spec = model.spec
-        covered = spec.decoder == "power" and spec.latent % 16 == 0 and spec.hidden % 16 == 0
+        if fast:
+            from twin.learn.fast import supports  # numba is imported only where the fused pass runs
+
+            fast = supports(self.spec)
         #: whether :meth:`predict` runs the fused float32 pass (else the torch model)
-        self.fast: bool = bool(fast) and covered
+        self.fast: bool = bool(fast)
         self._fast: FastForward | None = None
 
     @classmethod
     def load(cls, source: str | Path = "default", fast: bool | None = None) -> BearingEstimator:
-        """The estimator of a model directory (or its .json / .safetensors), or a shipped model's name."""
-        model, meta = load_model(model_path(source))
-        return cls(model, meta, fast=fast)
+        """The estimator of a model directory (or its .json / .safetensors), or a shipped model's name; TwinError
+        if it is missing, corrupted or its weights do not fit its spec (the fused pass: no torch import)."""
+        f = read_model_file(model_path(source))
+        est = cls(None, f.meta, fast=fast, file=f)
+        if est.fast:
+            from twin.learn.fast import FastForward
+
+            est._fast = FastForward.of_file(f)
+        else:
+            from twin.learn.model import model_from
+
+            est._model = model_from(f)
+        return est
+
+    @property
+    def model(self) -> LearnedBearingModel:
+        """The torch model (built from the model file at the first use, importing torch; the fused pass then
+        snapshots it, and follows its in-place changes)."""
+        if self._model is None:
+            from twin.learn.model import model_from
+
+            self._model = model_from(self._file)
+            self._fast = None
+        return self._model
 
     def check_config(self, cfg: BearingConfig) -> None:
         """Raise ConfigError when ``cfg`` differs from the training bearing in anything but Z and time steps."""
@@ -154,6 +177,11 @@ class BearingEstimator:
         self.check_config(cfg)
         if self.fast:
             return self._predict_fast(cfg, ir_pos, ir_vel, or_pos, or_vel, f_ext, roller_angles, threads)
+        import torch
+
+        from twin.learn.graph import build_graph
+        from twin.learn.model import roller_outputs
+
         g = build_graph(cfg, ir_pos, ir_vel, or_pos, or_vel, f_ext, self.model.spec.feature_set,
                         roller_angles=roller_angles)
         n = len(g)
@@ -176,16 +204,17 @@ class BearingEstimator:
         n = xi.shape[0]
         vi, xo = _state("ir_vel", ir_vel, n), _state("or_pos", or_pos, n)
         vo, fe = _state("or_vel", or_vel, n), _state("f_ext", f_ext, n)
-        z = topology(cfg.n_rollers).n_rollers  # TwinError for Z < 3
+        z = int(cfg.n_rollers)  # >= 3 in every BearingConfig
         if roller_angles is None:
             angles, per_sample = np.ascontiguousarray(cfg.roller_angles(), dtype=np.float64)[None], False
         else:
             angles, per_sample = _angles(roller_angles, n, z), True
         ff = self._fast
         if ff is None or ff.stale():
-            from twin.learn.fast import FastForward  # numba is imported only where the fused pass runs
+            from twin.learn.fast import FastForward
 
-            ff = self._fast = FastForward(self.model)
+            ff = self._fast = FastForward.of_model(self.model) if self._model is not None else \
+                FastForward.of_file(self._file)
         parts = max(1, min(int(threads), n // PARALLEL_MIN_SAMPLES))
         if parts == 1:
             loads, contact, fi, fo = ff(cfg.clearance, z, xi, vi, xo, vo, fe, angles, per_sample)

@@ -1,6 +1,7 @@
 """A fused float32 forward pass of a trained :class:`~twin.learn.model.LearnedBearingModel` for inference.
 
-:class:`FastForward` snapshots a power-decoder model's weights (pre-transposed, float32, one flat array)
+:class:`FastForward` snapshots a power-decoder model's weights (pre-transposed, float32, one flat array;
+packed in numpy from the model file's arrays or a torch model's state dict, so serving needs no torch)
 and runs graph building, normalisation, the encode-process-decode network and the power decoder in one
 numba kernel over the fixed topology of the Z-roller bearing graph: no torch ops, no per-call Python
 work beyond validating the arrays. It computes what the torch model computes, in float32 with other
@@ -28,20 +29,24 @@ and of this kernel. The torch model stays the reference (and what training uses)
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import llvmlite.binding as llvm
 import numba as nb
 import numpy as np
-import torch
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from twin.learn.graph import NODE_FEATURES, OVERLAP_SCALE
-from twin.learn.model import LearnedBearingModel
-from twin.learn.network import GNNConfig
+from twin.errors import TwinError
+from twin.learn.config import LAYER_NORM_EPS, NODE_FEATURES, OVERLAP_SCALE, GNNConfig, ModelSpec
+from twin.learn.model_file import ModelFile, Normalization
+
+if TYPE_CHECKING:
+    from twin.learn.model import LearnedBearingModel
 
 #: rows per register tile (4 rows x 64 columns = 16 zmm accumulators)
 TILE_ROWS = 4
@@ -251,11 +256,11 @@ class _Packed:
     scal64: np.ndarray  # float64 scalars
 
 
-def supports(model: LearnedBearingModel) -> bool:
-    """Whether :class:`FastForward` covers ``model``: the power decoder (improved features) with hidden and
-    latent widths that are multiples of 16."""
-    s = model.spec
-    return s.decoder == "power" and s.feature_set == "improved" and s.hidden % 16 == 0 and s.latent % 16 == 0
+def supports(spec: ModelSpec) -> bool:
+    """Whether :class:`FastForward` covers a model of this architecture: the power decoder (improved
+    features) with hidden and latent widths that are multiples of 16."""
+    return spec.decoder == "power" and spec.feature_set == "improved" and spec.hidden % 16 == 0 \
+        and spec.latent % 16 == 0
 
 
 def _mlp_macs(rows: int, k: int, hidden: int, out: int, layers: int) -> int:
@@ -581,93 +586,148 @@ def _forward(xi, vi, xo, vo, fe, ang, astep, z, p, layers, norms, consts, f32s, 
 
 
 # -- the wrapper ---------------------------------------------------------------------------------
-def _linears(seq: torch.nn.Sequential) -> list[torch.nn.Linear]:
-    return [mod for mod in seq if isinstance(mod, torch.nn.Linear)]
+def _mlp_names(c: GNNConfig) -> list[tuple[str, bool]]:
+    """(state-dict prefix, ends in a LayerNorm) of every MLP of the network, in the kernel's order."""
+    names = [("gnn.node_encoder", True), ("gnn.edge_encoder", True)]
+    for b in range(c.blocks):
+        names += [(f"gnn.processor.{b}.edge_mlp", True), (f"gnn.processor.{b}.node_mlp", True)]
+    return names + [("gnn.edge_decoder", False), ("gnn.node_decoder", False)]
+
+
+def _mlp_shapes(c: GNNConfig) -> list[list[tuple[int, int]]]:
+    """(inputs, outputs) of each linear layer of each MLP of :func:`_mlp_names`."""
+    ins = [c.node_in, c.edge_in] + [3 * c.latent, 2 * c.latent] * c.blocks + [c.latent, c.latent]
+    outs = [c.latent] * (2 + 2 * c.blocks) + [c.edge_out, c.node_out]
+    return [[(k, c.hidden)] + [(c.hidden, c.hidden)] * (c.mlp_layers - 1) + [(c.hidden, o)]
+            for k, o in zip(ins, outs, strict=True)]
+
+
+def _checked(weights: Mapping[str, np.ndarray], c: GNNConfig) -> dict[str, np.ndarray]:
+    """The state dict's float32 arrays by name; TwinError for a missing, unexpected or misshapen tensor."""
+    want: dict[str, tuple[int, ...]] = {"exponent": ()}
+    for (name, norm), shapes in zip(_mlp_names(c), _mlp_shapes(c), strict=True):
+        for q, (k, o) in enumerate(shapes):
+            want[f"{name}.{2 * q}.weight"], want[f"{name}.{2 * q}.bias"] = (o, k), (o,)
+        if norm:
+            ln = f"{name}.{2 * len(shapes) - 1}"
+            want[f"{ln}.weight"] = want[f"{ln}.bias"] = (shapes[-1][1],)
+    missing, unexpected = sorted(set(want) - set(weights)), sorted(set(weights) - set(want))
+    bad = [f"{k}: {tuple(np.shape(weights[k]))} for {want[k]}" for k in sorted(set(want) & set(weights))
+           if tuple(np.shape(weights[k])) != want[k]]
+    if missing or unexpected or bad:
+        parts = (missing and f"missing {missing[:3]}", unexpected and f"unexpected {unexpected[:3]}",
+                 bad and f"shape of {bad[0]}")
+        what = "; ".join(x for x in parts if x)
+        raise TwinError(f"weights do not match the architecture in model.json: {what}")
+    return {k: np.asarray(weights[k], dtype=np.float32) for k in want}
+
+
+def _mlp_row(w: dict[str, np.ndarray], name: str, layers: int, x: np.ndarray) -> np.ndarray:
+    """One MLP of the network on float32 rows ``x`` (ReLU hidden layers, then the LayerNorm), as torch runs it."""
+    for q in range(layers + 1):
+        x = x @ w[f"{name}.{2 * q}.weight"].T + w[f"{name}.{2 * q}.bias"]
+        if q < layers:
+            x = np.maximum(x, np.float32(0.0))
+    mu = x.mean(-1, keepdims=True)
+    var = ((x - mu) ** 2).mean(-1, keepdims=True)
+    ln = f"{name}.{2 * layers + 1}"
+    return (x - mu) / np.sqrt(var + np.float32(LAYER_NORM_EPS)) * w[f"{ln}.weight"] + w[f"{ln}.bias"]
+
+
+def pack(weights: Mapping[str, np.ndarray], spec: ModelSpec, norm: Normalization) -> _Packed:
+    """The kernel's snapshot of a model's weights (a state dict's arrays by name), in numpy: pre-transposed
+    float32 in one flat 64-byte aligned array, and the per-model constants; TwinError if they do not fit ``spec``."""
+    c = spec.network()
+    w = _checked(weights, c)
+    chunks: list[np.ndarray] = []
+    size = 0
+
+    def put(a: np.ndarray) -> int:
+        nonlocal size
+        arr = np.ascontiguousarray(np.asarray(a, dtype=np.float32).ravel())
+        off = size
+        chunks.append(arr)
+        size += arr.size
+        pad = (-size) % 16  # 64-byte aligned starts
+        if pad:
+            chunks.append(np.zeros(pad, np.float32))
+            size += pad
+        return off
+
+    names = _mlp_names(c)
+    nl = c.mlp_layers + 1
+    layers = np.zeros((len(names), nl, 4), np.int64)
+    norms = np.full((len(names), 2), -1, np.int64)
+    for m, (name, has_norm) in enumerate(names):
+        for q in range(nl):
+            wt = w[f"{name}.{2 * q}.weight"].T  # (k, c)
+            layers[m, q] = (put(wt), put(w[f"{name}.{2 * q}.bias"]), wt.shape[0], wt.shape[1])
+        if has_norm:
+            ln = f"{name}.{2 * nl - 1}"
+            norms[m] = (put(w[f"{ln}.weight"]), put(w[f"{ln}.bias"]))
+    # per-model constants: the rollers' node inputs are the same in every graph
+    x_roll = np.zeros((1, NODE_FEATURES))
+    x_roll[0, 6] = 1.0
+    x_roll = ((x_roll - np.asarray(norm.node_mean)) / np.asarray(norm.node_std)).astype(np.float32)
+    h_roll = _mlp_row(w, "gnn.node_encoder", c.mlp_layers, x_roll)  # (1, latent)
+    lat = c.latent
+    w_e, w_n = w["gnn.processor.0.edge_mlp.0.weight"], w["gnn.processor.0.node_mlp.0.weight"]
+    cs, cr = h_roll @ w_e[:, lat:2 * lat].T, h_roll @ w_e[:, 2 * lat:].T
+    cn = w["gnn.processor.0.node_mlp.0.bias"] + h_roll @ w_n[:, :lat].T
+    consts = np.array([put(h_roll), put(cs), put(cr), put(cn)], np.int64)
+    gscale = np.asarray(norm.ground_scale, np.float32)
+    scal32 = np.array([LAYER_NORM_EPS, np.float32(math.log(norm.load_scale)), w["exponent"], gscale[1], gscale[2]],
+                      np.float32)
+    scal64 = np.concatenate([[0.0, norm.edge_mean[0], norm.edge_std[0], norm.edge_mean[1], norm.edge_std[1]],
+                             norm.node_mean, norm.node_std, norm.ground_coeffs])
+    return _Packed(np.concatenate(chunks), layers, norms, consts, scal32, scal64.astype(np.float64))
 
 
 class FastForward:
     """The fused float32 inference pass of one trained power-decoder model (a snapshot of its weights).
 
-    ``FastForward(model)(cfg, ir_pos, ir_vel, or_pos, or_vel, f_ext, angles, per_sample)`` returns the
-    roller loads (n, Z), contact forces (n, Z, 2) and ring net forces (n, 2) each in float64, N, as
-    :func:`twin.learn.estimator.roller_outputs` of the torch model does. The arrays must already be
-    validated C-contiguous float64; ``angles`` is (n, Z) with ``per_sample`` or (1, Z) for every sample.
-    :meth:`stale` tells whether the model's parameters changed since the snapshot.
+    ``FastForward(spec, norm, weights)(clearance, Z, ir_pos, ir_vel, or_pos, or_vel, f_ext, angles, per_sample)``
+    returns the roller loads (n, Z), contact forces (n, Z, 2) and ring net forces (n, 2) each in float64, N,
+    as :func:`twin.learn.model.roller_outputs` of the torch model does. The arrays must already be validated
+    C-contiguous float64; ``angles`` is (n, Z) with ``per_sample`` or (1, Z) for every sample. Built from a
+    model file (:meth:`of_file`, no torch) or from a torch model (:meth:`of_model`), whose in-place changes
+    :meth:`stale` tells.
     """
 
-    def __init__(self, model: LearnedBearingModel):
-        if not supports(model):
-            raise ValueError(f"no fast path for a {model.spec.decoder} decoder / {model.spec.feature_set} model "
-                             f"of widths {model.spec.latent}/{model.spec.hidden}")
-        self.model = model
-        self.config: GNNConfig = model.gnn.config
-        self._params = list(model.parameters())  # walking the modules costs ~60 us, reading versions ~4 us
-        self._versions = self._param_versions()
-        self._packed = self._pack(model)
+    def __init__(self, spec: ModelSpec, norm: Normalization, weights: Mapping[str, np.ndarray]):
+        if not supports(spec):
+            raise ValueError(f"no fast path for a {spec.decoder} decoder / {spec.feature_set} model "
+                             f"of widths {spec.latent}/{spec.hidden}")
+        self.spec = spec
+        self.config: GNNConfig = spec.network()
+        self._packed = pack(weights, spec, norm)
+        self._params: list = []
+        self._versions: tuple[int, ...] = ()
+
+    @classmethod
+    def of_file(cls, f: ModelFile) -> FastForward:
+        """The pass of a model file's weights (numpy: no torch import); TwinError if they do not fit its spec."""
+        try:
+            return cls(f.spec, f.norm, f.weights)
+        except TwinError as exc:
+            raise TwinError(f"{f.path}: {exc}") from exc
+
+    @classmethod
+    def of_model(cls, model: LearnedBearingModel) -> FastForward:
+        """A snapshot of a torch model's current weights, which :meth:`stale` then watches."""
+        weights = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}
+        ff = cls(model.spec, model.norm, weights)
+        ff._params = list(model.parameters())  # walking the modules costs ~60 us, reading versions ~4 us
+        ff._versions = ff._param_versions()
+        return ff
 
     def _param_versions(self) -> tuple[int, ...]:
         return tuple(p._version for p in self._params)
 
     def stale(self) -> bool:
-        """True when a parameter of the model was modified in place (an optimiser step, ``load_state_dict``)
-        since the snapshot."""
+        """True when a parameter of the snapshot's torch model was modified in place (an optimiser step,
+        ``load_state_dict``) since the snapshot; False for a model file's."""
         return self._param_versions() != self._versions
-
-    @staticmethod
-    def _pack(model: LearnedBearingModel) -> _Packed:
-        gnn, c = model.gnn, model.gnn.config
-        chunks: list[np.ndarray] = []
-        size = 0
-
-        def put(a: torch.Tensor | np.ndarray) -> int:
-            nonlocal size
-            arr = np.ascontiguousarray(np.asarray(a, dtype=np.float32).ravel())
-            off = size
-            chunks.append(arr)
-            size += arr.size
-            pad = (-size) % 16  # 64-byte aligned starts
-            if pad:
-                chunks.append(np.zeros(pad, np.float32))
-                size += pad
-            return off
-
-        mlps = [gnn.node_encoder, gnn.edge_encoder]
-        for block in gnn.processor:
-            mlps += [block.edge_mlp, block.node_mlp]
-        mlps += [gnn.edge_decoder, gnn.node_decoder]
-        nl = c.mlp_layers + 1
-        layers = np.zeros((len(mlps), nl, 4), np.int64)
-        norms = np.full((len(mlps), 2), -1, np.int64)
-        with torch.no_grad():
-            for m, seq in enumerate(mlps):
-                for q, lin in enumerate(_linears(seq)):
-                    wt = lin.weight.detach().float().t().contiguous()  # (k, c)
-                    layers[m, q] = (put(wt), put(lin.bias.detach().float()), wt.shape[0], wt.shape[1])
-                if isinstance(seq[-1], torch.nn.LayerNorm):
-                    norms[m] = (put(seq[-1].weight.detach().float()), put(seq[-1].bias.detach().float()))
-            # per-model constants: the rollers' node inputs are the same in every graph
-            x_roll = torch.zeros(1, NODE_FEATURES, dtype=torch.float64)
-            x_roll[0, 6] = 1.0
-            x_roll = ((x_roll - model.node_mean) / model.node_std).float()
-            h_roll = gnn.node_encoder(x_roll)  # (1, latent)
-            blk = gnn.processor[0]
-            w_e = blk.edge_mlp[0].weight.detach().float()
-            lat = c.latent
-            cs = h_roll @ w_e[:, lat:2 * lat].t()
-            cr = h_roll @ w_e[:, 2 * lat:].t()
-            w_n = blk.node_mlp[0].weight.detach().float()
-            cn = torch.addmm(blk.node_mlp[0].bias.detach().float(), h_roll, w_n[:, :lat].t())
-            consts = np.array([put(h_roll), put(cs), put(cr), put(cn)], np.int64)
-            eps = {float(seq[-1].eps) for seq in mlps if isinstance(seq[-1], torch.nn.LayerNorm)}
-            if len(eps) != 1:
-                raise ValueError("LayerNorm eps differs between MLPs")
-            gscale = model.ground_scale.detach().float().numpy()
-            scal32 = np.array([eps.pop(), np.float32(math.log(model.norm.load_scale)),
-                               float(model.exponent.detach()), gscale[1], gscale[2]], np.float32)
-        norm = model.norm
-        scal64 = np.concatenate([[0.0, norm.edge_mean[0], norm.edge_std[0], norm.edge_mean[1], norm.edge_std[1]],
-                                 norm.node_mean, norm.node_std, model.ground_coeffs.detach().double().numpy().ravel()])
-        return _Packed(np.concatenate(chunks), layers, norms, consts, scal32, scal64.astype(np.float64))
 
     def __call__(self, clearance: float, n_rollers: int, ir_pos: np.ndarray, ir_vel: np.ndarray,
                  or_pos: np.ndarray, or_vel: np.ndarray, f_ext: np.ndarray, angles: np.ndarray,

@@ -23,7 +23,7 @@ Feature sets (all SI, computed in float64):
 * ``improved`` -- same nodes; edge: the radial overlap of the contact in the edge's own frame
   (positive = compressed), ``D/2 - (c_j - p_in) . e_j - c_r/2`` for an inner-ring contact and
   ``D/2 + (c_j - p_out) . e_j - c_r/2`` for an outer-ring one (c_j the roller centre, p the raceway
-  point), divided by :data:`OVERLAP_SCALE`, and its positive part. It is a scalar invariant of the
+  point), divided by :data:`twin.learn.config.OVERLAP_SCALE`, and its positive part. It is a scalar invariant of the
   contact, the same for any Z and any load direction, which is what lets one model serve every Z,
   and it does not change when the whole bearing (rings, load and rollers) is turned.
 """
@@ -38,14 +38,7 @@ import torch
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
-from twin.learn.config import FEATURE_SETS
-
-N_TYPES = 3  # roller, inner ring, outer ring
-NODE_FEATURES = 9  # pos (2), vel (2), f_ext (2), one-hot type (3)
-EDGE_FEATURES = {"paper": 3, "improved": 2}
-#: characteristic contact overlap (m) that scales the improved edge features: about the per-contact
-#: approach of the most loaded roller at 13 kN (8 um), so features stay O(1) from 0 to ~70 kN
-OVERLAP_SCALE = 1.0e-5
+from twin.learn.config import FEATURE_SETS, NODE_FEATURES, OVERLAP_SCALE
 
 
 @dataclass(frozen=True)

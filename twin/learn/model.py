@@ -22,7 +22,7 @@ pair give opposite forces). The inference API around it is :class:`twin.learn.es
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,53 +31,11 @@ from torch import nn
 
 from twin.config import BearingConfig
 from twin.errors import TwinError
-from twin.learn.checkpoint import load_checkpoint, save_checkpoint
-from twin.learn.config import ModelSpec
-from twin.learn.graph import EDGE_FEATURES, NODE_FEATURES, GraphBatch, Topology
-from twin.learn.network import EncodeProcessDecode, GNNConfig
-
-#: the ``format`` of a model file's JSON sidecar
-FORMAT = "bearing-twin-gnn-v1"
-
-
-@dataclass(frozen=True)
-class Normalization:
-    """Feature and target scales (SI), measured on the training data and stored with the weights.
-
-    Vector quantities use zero mean and one isotropic scale per group (x and y share it), so a
-    purely vertical training load does not make the x scale degenerate.
-    """
-
-    node_mean: tuple[float, ...]
-    node_std: tuple[float, ...]
-    edge_mean: tuple[float, ...]
-    edge_std: tuple[float, ...]
-    #: N, RMS of a contact force component (mlp decoder target scale)
-    edge_force_scale: float
-    #: N, mean load of a loaded contact (power decoder prefactor Q_s)
-    load_scale: float
-    #: N, net-force scale per node type (roller: load_scale, since its truth is zero; rings: RMS)
-    node_force_scale: tuple[float, float, float]
-    #: N, RMS of what the linear ground fit leaves unexplained, per node type (scale of the learned residual)
-    ground_scale: tuple[float, float, float]
-    #: least-squares ground force of each ring, F = [x, y, vx, vy] @ W: inner W (4x2) then outer W, row-major
-    ground_coeffs: tuple[float, ...]
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Normalization:
-        """The statistics of a model file's ``normalization`` entry; TwinError if missing or not positive."""
-        try:
-            vals = {f.name: d[f.name] for f in fields(cls)}
-            out = cls(**{k: tuple(float(x) for x in v) if isinstance(v, list) else float(v) for k, v in vals.items()})
-        except (KeyError, TypeError, ValueError) as exc:
-            raise TwinError(f"bad normalisation statistics in model file: {exc}") from exc
-        flat = [*out.node_std, *out.edge_std, out.edge_force_scale, out.load_scale, *out.node_force_scale,
-                *out.ground_scale]
-        if not all(math.isfinite(v) and v > 0 for v in flat):
-            raise TwinError("bad normalisation statistics in model file: scales must be finite and > 0")
-        if len(out.ground_coeffs) != 16 or not all(math.isfinite(v) for v in out.ground_coeffs):
-            raise TwinError("bad normalisation statistics in model file: ground_coeffs must be 16 finite numbers")
-        return out
+from twin.learn.checkpoint import save_checkpoint
+from twin.learn.config import NODE_FEATURES, ModelSpec
+from twin.learn.graph import GraphBatch, Topology
+from twin.learn.model_file import FORMAT, ModelFile, Normalization, read_model_file
+from twin.learn.network import EncodeProcessDecode
 
 
 def _rms(x: torch.Tensor, floor: float) -> float:
@@ -160,9 +118,7 @@ class LearnedBearingModel(nn.Module):
         super().__init__()
         self.spec, self.norm = spec, norm
         power = spec.decoder == "power"
-        self.gnn = EncodeProcessDecode(GNNConfig(
-            node_in=NODE_FEATURES, edge_in=EDGE_FEATURES[spec.feature_set], latent=spec.latent, hidden=spec.hidden,
-            mlp_layers=spec.mlp_layers, blocks=spec.blocks, edge_out=1 if power else 2, node_out=2))
+        self.gnn = EncodeProcessDecode(spec.network())
         if power:
             self.exponent = nn.Parameter(torch.tensor(1.0))
             nn.init.zeros_(self.gnn.node_decoder[-1].weight)  # the ground residual starts at zero
@@ -212,6 +168,21 @@ class LearnedBearingModel(nn.Module):
         return ModelOutput(f, node_forces, q, log_loads)
 
 
+def roller_outputs(topo: Topology, out: ModelOutput, normals: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-roller readout of a model output (N): contact force on the outer ring (B, Z, 2), roller
+    load (B, Z) along e_j, inner-ring and outer-ring net force (B, 2) each; ``normals`` is the graphs'
+    (B, E, 2) (:attr:`GraphBatch.normals`).
+
+    The contact force averages the roller's two contacts (roller->outer and minus roller->inner).
+    """
+    z = topo.n_rollers
+    f = out.edge_forces
+    contact = 0.5 * (f[:, 2 * z:3 * z] - f[:, 0:z])  # roller->outer, minus roller->inner
+    loads = (contact * normals[:, 2 * z:3 * z].to(contact.dtype)).sum(-1)
+    return contact, loads, out.node_forces[:, topo.inner], out.node_forces[:, topo.outer]
+
+
 def save_model(model: LearnedBearingModel, directory: str | Path, base_config: BearingConfig,
                card: dict[str, Any]) -> Path:
     """Write ``model.safetensors`` + ``model.json`` (spec, normalisation, bearing, card) to ``directory``."""
@@ -222,20 +193,17 @@ def save_model(model: LearnedBearingModel, directory: str | Path, base_config: B
 
 def load_model(path: str | Path) -> tuple[LearnedBearingModel, dict[str, Any]]:
     """The model (eval mode) and its JSON sidecar from a model directory; TwinError if bad or corrupted."""
-    tensors, meta = load_checkpoint(path, stem="model")
-    if meta.get("format") != FORMAT:
-        raise TwinError(f"{path}: not a {FORMAT} model file (format {meta.get('format')!r})")
+    f = read_model_file(path)
+    return model_from(f), f.meta
+
+
+def model_from(f: ModelFile) -> LearnedBearingModel:
+    """The torch model (eval mode) of a read model file; TwinError if its weights do not fit its spec."""
+    model = LearnedBearingModel(f.spec, f.norm)
     try:
-        spec = ModelSpec.from_dict(meta["spec"])
-        norm = Normalization.from_dict(meta["normalization"])
-        BearingConfig.from_dict(meta["base_config"])
-    except KeyError as exc:
-        raise TwinError(f"{path}: model file lacks {exc}") from exc
-    model = LearnedBearingModel(spec, norm)
-    try:
-        model.load_state_dict(tensors, strict=True)
+        model.load_state_dict({k: torch.from_numpy(v) for k, v in f.weights.items()}, strict=True)
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
-        raise TwinError(f"{path}: weights do not match the architecture in model.json: {first}") from exc
+        raise TwinError(f"{f.path}: weights do not match the architecture in model.json: {first}") from exc
     model.eval()
-    return model, meta
+    return model

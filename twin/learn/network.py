@@ -9,26 +9,10 @@ and aggregate), both with residual connections; blocks do not share weights.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
-
-@dataclass(frozen=True)
-class GNNConfig:
-    """Sizes of :class:`EncodeProcessDecode`: input/output features and latent, hidden, layer and block counts."""
-
-    node_in: int
-    edge_in: int
-    latent: int = 64
-    hidden: int = 64
-    #: hidden layers per MLP
-    mlp_layers: int = 2
-    #: processor blocks M
-    blocks: int = 2
-    edge_out: int = 2
-    node_out: int = 2
+from twin.learn.config import LAYER_NORM_EPS, GNNConfig
 
 
 def mlp(n_in: int, hidden: int, n_out: int, layers: int, layer_norm: bool) -> nn.Sequential:
@@ -40,7 +24,7 @@ def mlp(n_in: int, hidden: int, n_out: int, layers: int, layer_norm: bool) -> nn
         width = hidden
     mods.append(nn.Linear(width, n_out))
     if layer_norm:
-        mods.append(nn.LayerNorm(n_out))
+        mods.append(nn.LayerNorm(n_out, eps=LAYER_NORM_EPS))
     return nn.Sequential(*mods)
 
 

@@ -33,10 +33,9 @@ from twin.learn.checkpoint import (
     save_checkpoint,
 )
 from twin.learn.config import AugmentSpec, LossWeights, TrainConfig
-from twin.learn.estimator import roller_outputs
 from twin.learn.graph import GraphBatch, build_graph, edge_targets, node_targets
 from twin.learn.metrics import load_metrics
-from twin.learn.model import LearnedBearingModel, ModelOutput, fit_normalization, save_model
+from twin.learn.model import LearnedBearingModel, ModelOutput, fit_normalization, roller_outputs, save_model
 from twin.physics.dataset import ROTATING_SPLIT, TRAIN_ROLLERS, read_manifest, select
 from twin.physics.dynamics import STATE_SIZE
 from twin.physics.profiles import LoadProfile
