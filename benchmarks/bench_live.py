@@ -18,7 +18,10 @@ Runs ``twin up`` as processes (router + four nodes) and listens as an outside Ze
 * the load average (1 min) before and after the run;
 * CPU steal (time the hypervisor gave other guests) over the run, its worst half second, and its rate around the
   worst latency: a stall of the whole machine shows there, not in the twin's own figures; and the latency of the
-  blocks sent and answered while steal stayed under :data:`CALM_STEAL`.
+  blocks sent and answered while steal stayed under :data:`CALM_STEAL`;
+* the inference node's own split of the latency (its ``twin/info`` stats every :data:`STAGE_POLL_S`):
+  ``transport`` from ``sent`` to the block's arrival in its inbox, ``wait`` there, ``service`` in the node up to
+  the encoded predictions.
 
 ``--profile DIR`` also samples every node with py-spy (``pip install -e .[bench]``) for
 ``--profile-seconds`` once the stream runs, writes its raw stacks to ``DIR/<node>.txt`` and prints each
@@ -49,7 +52,7 @@ import orjson
 import zenoh
 from procs import NODES, cpu_seconds, node_pids, steal_seconds
 
-from twin.service import defaults, wire
+from twin.service import defaults, wire, zenoh_io
 
 #: py-spy samples per second of --profile
 PROFILE_RATE = 100
@@ -64,6 +67,9 @@ HEADER_BYTES = 1024
 #: of /proc holds this process's GIL for milliseconds while the arrival callbacks wait for it (scanning every 0.2 s
 #: instead made no clear difference to the p99 in one 60 s run, 14.3 against 14.0-16.3 ms)
 POLL_S = 0.5
+#: s between queries of the inference node's latency split (its stats cover its last 1000 blocks: 10 s at the
+#: defaults, so the windows are about disjoint)
+STAGE_POLL_S = 10.0
 #: steal (CPUs' worth) under which a poll interval counts as calm: the latency line over the blocks sent and answered
 #: in calm intervals shows the twin's own tail apart from the hypervisor's
 CALM_STEAL = 0.02
@@ -168,6 +174,8 @@ def main() -> None:
     cpu0: dict[str, tuple[float, float]] = {}
     cpu1: dict[str, tuple[float, float]] = {}
     profiles: dict[str, subprocess.Popen] = {}
+    stage_windows: list[dict[str, float]] = []  # the inference node's stage percentiles, one per STAGE_POLL_S
+    next_stages = time.monotonic() + STAGE_POLL_S
     s = client(ep)
     try:
         subs = [s.declare_subscriber(wire.key(kind, "b0"), lambda smp, seen=seen: seen.append(
@@ -189,6 +197,11 @@ def main() -> None:
                         cpu1[k] = (time.monotonic(), cpu_seconds(p))
                     except (FileNotFoundError, ProcessLookupError):
                         pass
+            if time.monotonic() >= next_stages:
+                next_stages += STAGE_POLL_S
+                infer = zenoh_io.query_info(s, "b0", timeout=0.5).get("infer", {}).get("stats", {})
+                if infer.get("blocks", 0) > 0 and "transport_p50_s" in infer:
+                    stage_windows.append(infer)
             time.sleep(POLL_S)
     except BaseException:
         proc.terminate()  # never leave a twin running behind a failed benchmark
@@ -274,6 +287,14 @@ def main() -> None:
             print(f"latency where steal stayed under {CALM_STEAL * 100:g} % of a CPU ({quiet.sum()} of {len(lat)} "
                   f"blocks): p50 {np.percentile(lat[quiet], 50):.1f} ms, p99 {np.percentile(lat[quiet], 99):.1f} ms, "
                   f"max {lat[quiet].max():.1f} ms")
+    if stage_windows:
+        def med(key: str) -> float:
+            return float(np.median([w[key] for w in stage_windows])) * 1e3
+
+        print(f"the inference node's split ({len(stage_windows)} windows of its last 1000 blocks, every "
+              f"{STAGE_POLL_S:g} s; the median of each window's p50 / p99, ms): " + ", ".join(
+                  f"{k} {med(f'{k}_p50_s'):.2f} / {med(f'{k}_p99_s'):.2f}" for k in ("transport", "wait", "service"))
+              + f"; sent -> encoded {med('lag_p50_s'):.2f} / {med('lag_p99_s'):.2f}")
     print("twin up final line: " + next((ln for ln in out.splitlines() if "final" in ln), "-"))
     for k in profiles:
         f = args.profile / f"{k}.txt"

@@ -47,6 +47,13 @@ HOLD_S = 2.0
 HOLD_BYTES = 64 * 1024 * 1024
 #: latencies kept per bearing and per node for the percentiles (s)
 LATENCY_WINDOW = 1000
+#: the parts of a block's latency the node reports (``<stage>_p50_s``, ``<stage>_p99_s`` in its stats): ``transport``
+#: from the simulator's ``sent`` to the block's arrival in the node's inbox (the publisher's encode and put, the
+#: router, the node's Zenoh threads), ``wait`` in the inbox until the node takes it, ``service`` from then until its
+#: predictions are encoded (checks, state estimate, model, encode); the publication follows
+STAGES = ("transport", "wait", "service")
+#: a state sample for a batch: (key, payload, attachment, time.monotonic() s it arrived in the inbox)
+Item = tuple[str, bytes, bytes | None, float]
 
 
 class Estimator(Protocol):
@@ -272,9 +279,11 @@ class InferNode:
         self.calls = 0  # model calls
         self.predict_s = 0.0  # time inside the model
         self._latency: deque[float] = deque(maxlen=LATENCY_WINDOW)  # s from state sent to predictions published
+        #: (transport, wait, service) s of each block: sent -> arrived in the inbox -> its batch taken -> answered
+        self._stages: deque[tuple[float, float, float]] = deque(maxlen=LATENCY_WINDOW)
         self._lock = threading.Lock()
-        #: a sample taken from the inbox for the next batch: (key, payload, attachment)
-        self._carry: deque[tuple[str, bytes, bytes | None]] = deque()
+        #: a sample taken from the inbox for the next batch: (key, payload, attachment, arrived)
+        self._carry: deque[Item] = deque()
         self.started = time.time()
 
     def _covers(self, bearing_id: str) -> bool:
@@ -288,17 +297,22 @@ class InferNode:
 
     # -- statistics -----------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
-        """Live counters of the whole node: blocks, samples, model throughput (graphs/s), latency percentiles (s),
-        rejects, missed blocks and restarts (summed over bearings), model calls, bearings served, uptime (s)."""
+        """Live counters of the whole node: blocks, samples, model throughput (graphs/s), latency percentiles (s) and
+        those of its :data:`STAGES`, rejects, missed blocks and restarts (summed over bearings), model calls,
+        bearings served, uptime (s)."""
         with self._lock:
             lat = np.array(self._latency) if self._latency else np.zeros(1)
+            stages = np.array(self._stages) if self._stages else np.zeros((1, 3))
             streams = list(self.streams.values())
             return {"blocks": self.blocks, "samples": self.samples,
                     "last_seq": streams[0].seq.last if len(streams) == 1 else None,
                     "graphs_per_s": self.samples / self.predict_s if self.predict_s > 0 else 0.0,
                     "lag_p50_s": float(np.percentile(lat, 50)), "lag_p99_s": float(np.percentile(lat, 99)),
-                    "lag_last_s": float(lat[-1]), "rejected": dict(self.rejects.counts),
-                    "rejected_total": self.rejects.total, "missed_blocks": sum(s.seq.missed for s in streams),
+                    "lag_last_s": float(lat[-1]),
+                    **{f"{name}_p{q}_s": float(np.percentile(stages[:, k], q))
+                       for k, name in enumerate(STAGES) for q in (50, 99)},
+                    "rejected": dict(self.rejects.counts), "rejected_total": self.rejects.total,
+                    "missed_blocks": sum(s.seq.missed for s in streams),
                     "restarts": sum(s.seq.restarts for s in streams), "model_calls": self.calls,
                     "stream": streams[0].seq.stream if len(streams) == 1 else None,
                     "skipped": sum(s.skipped for s in streams), "authenticated": self.auth.enabled,
@@ -327,11 +341,12 @@ class InferNode:
         out = self.handle_batch([(key_expr or wire.key("state", self.bearing_id), payload, attachment)])
         return (out[0][1], out[0][2]) if out else None
 
-    def handle_batch(self, items: Iterable[tuple[str, bytes] | tuple[str, bytes, bytes | None]]
+    def handle_batch(self, items: Iterable[tuple[str, bytes] | tuple[str, bytes, bytes | None] | Item]
                      ) -> list[tuple[str, bytes, bytes]]:
         """(bearing id, roller_loads, ring_forces) payloads answering the admitted ones of ``items`` ((key,
-        payload[, attachment]) tuples), in their order; one model call per :func:`model_key` group."""
-        admitted: list[tuple[BearingStream, wire.Message, StateEstimate]] = []
+        payload[, attachment[, arrived]]) tuples; ``arrived``: time.monotonic() s the sample reached the inbox), in
+        their order; one model call per :func:`model_key` group."""
+        admitted: list[_Admitted] = []
         now = time.monotonic()
         for item in items:
             key_expr, payload = item[0], item[1]
@@ -343,15 +358,15 @@ class InferNode:
                     self.rejects.internal(exc, "the state handler")
                 continue
             if got is not None:
-                admitted.append(got)
+                admitted.append(_Admitted(*got, arrived=item[3] if len(item) > 3 else None))
         groups: dict[BearingConfig, list[int]] = {}
-        for i, (stream, _, _) in enumerate(admitted):
-            assert stream.cfg is not None
-            groups.setdefault(model_key(stream.cfg), []).append(i)
+        for i, a in enumerate(admitted):
+            assert a.stream.cfg is not None
+            groups.setdefault(model_key(a.stream.cfg), []).append(i)
         answers: dict[int, tuple[bytes, bytes]] = {}
         for idx in groups.values():
-            answers.update(self._predict([admitted[i] for i in idx], idx))
-        return [(admitted[i][0].bearing_id, *answers[i]) for i in sorted(answers)]
+            answers.update(self._predict([admitted[i] for i in idx], idx, now))
+        return [(admitted[i].stream.bearing_id, *answers[i]) for i in sorted(answers)]
 
     def _admit(self, key_expr: str, payload: bytes, attachment: bytes | None,
                now: float) -> tuple[BearingStream, wire.Message, StateEstimate] | None:
@@ -398,54 +413,59 @@ class InferNode:
             return None
         return stream, state, est
 
-    def _predict(self, group: list[tuple[BearingStream, wire.Message, StateEstimate]],
-                 idx: list[int]) -> dict[int, tuple[bytes, bytes]]:
+    def _predict(self, group: list[_Admitted], idx: list[int], start: float) -> dict[int, tuple[bytes, bytes]]:
         """One model call over the group's concatenated samples, split back per block; if it fails, each block of a
-        larger group alone (so one bad block costs only itself)."""
-        cfg = group[0][0].cfg
+        larger group alone (so one bad block costs only itself). ``start``: time.monotonic() s the batch was taken."""
+        cfg = group[0].stream.cfg
         assert cfg is not None
         t = time.perf_counter()
         try:
-            ests = [e for _, _, e in group]
-            cat = {k: np.concatenate([getattr(e, k) for e in ests]) for k in ("ir_pos", "ir_vel", "or_pos", "or_vel",
-                                                                               "f_ext")}
-            angles = np.concatenate([s["roller_angles"] for _, s, _ in group])
+            cat = {k: np.concatenate([getattr(a.est, k) for a in group])
+                   for k in ("ir_pos", "ir_vel", "or_pos", "or_vel", "f_ext")}
+            angles = np.concatenate([a.state["roller_angles"] for a in group])
             pred = self.est.predict(cfg, cat["ir_pos"], cat["ir_vel"], cat["or_pos"], cat["or_vel"], cat["f_ext"],
                                     roller_angles=angles)
             dt = time.perf_counter() - t
             out = {}
             lo = 0
             sent = time.time()
-            for i, (_, state, est) in zip(idx, group, strict=True):
-                part = _slice(pred, lo, lo + state.n)
-                lo += state.n
-                loads, rings = wire.prediction_messages(state, part, self.est.model_id, sent=sent, estimate=est)
+            for i, a in zip(idx, group, strict=True):
+                part = _slice(pred, lo, lo + a.state.n)
+                lo += a.state.n
+                loads, rings = wire.prediction_messages(a.state, part, self.est.model_id, sent=sent, estimate=a.est)
                 out[i] = (wire.encode(loads, binary=self.binary), wire.encode(rings, binary=self.binary))
         except (ValueError, RuntimeError) as exc:  # TwinError from the model or the encoder, torch errors
             if len(group) > 1:
-                return {k: v for one, i in zip(group, idx, strict=True) for k, v in self._predict([one], [i]).items()}
+                return self._one_by_one(group, idx, start)
             with self._lock:
-                group[0][0].reject("model_error", str(exc))
+                group[0].stream.reject("model_error", str(exc))
             return {}
         except Exception as exc:  # noqa: BLE001  # no message may stop the node
             if len(group) > 1:
-                return {k: v for one, i in zip(group, idx, strict=True) for k, v in self._predict([one], [i]).items()}
+                return self._one_by_one(group, idx, start)
+            st = group[0].stream
             with self._lock:
-                group[0][0].counts["internal_error"] = group[0][0].counts.get("internal_error", 0) + 1
+                st.counts["internal_error"] = st.counts.get("internal_error", 0) + 1
                 self.rejects.internal(exc, "the state handler")
             return {}
-        now = time.time()
-        n_total = sum(s.n for _, s, _ in group)
+        now, mono = time.time(), time.monotonic()
+        n_total = sum(a.state.n for a in group)
         with self._lock:
             self.calls += 1
             self.blocks += len(group)
             self.samples += n_total
             self.predict_s += dt
-            for stream, state, _ in group:
-                stream.served(state, dt * state.n / n_total, now)
-                if state.sent is not None:
-                    self._latency.append(now - state.sent)
+            for a in group:
+                a.stream.served(a.state, dt * a.state.n / n_total, now)
+                if a.state.sent is not None:
+                    self._latency.append(now - a.state.sent)
+                    if a.arrived is not None:  # the arrival on the wall clock: now less the monotonic time since
+                        self._stages.append((now - (mono - a.arrived) - a.state.sent, start - a.arrived, mono - start))
         return out
+
+    def _one_by_one(self, group: list[_Admitted], idx: list[int], start: float) -> dict[int, tuple[bytes, bytes]]:
+        """:meth:`_predict` of each block of ``group`` alone."""
+        return {k: v for one, i in zip(group, idx, strict=True) for k, v in self._predict([one], [i], start).items()}
 
     def warm_up(self, n: int = 64) -> None:
         """One throw-away prediction (at the stationary roller angles), so the first live block does not pay for
@@ -463,24 +483,24 @@ class InferNode:
             raise TwinError(f"the estimator cannot place the rollers of a turning bearing (predict(..., "
                             f"roller_angles=...) failed: {exc}); update twin.learn") from exc
 
-    def next_batch(self, inbox: zenoh_io.Inbox, timeout: float = 0.1) -> list[tuple[str, bytes, bytes | None]]:
+    def next_batch(self, inbox: zenoh_io.Inbox, timeout: float = 0.1) -> list[Item]:
         """The (key, payload) samples waiting now, at most one per bearing and :data:`MAX_BATCH_BLOCKS` (a second
         block of a bearing starts the next batch, so each block is answered in its stream's order); waits up to
         ``timeout`` s for the first."""
-        batch: list[tuple[str, bytes, bytes | None]] = []
+        batch: list[Item] = []
         if self._carry:
             batch.append(self._carry.popleft())
         else:
             smp = inbox.get(timeout=timeout)
             if smp is None:
                 return batch
-            batch.append((smp.key_expr, smp.payload, smp.attachment))
+            batch.append((smp.key_expr, smp.payload, smp.attachment, smp.arrived))
         seen = {batch[0][0]}
         while len(batch) < MAX_BATCH_BLOCKS:
             smp = inbox.get(timeout=0)
             if smp is None:
                 break
-            item = (smp.key_expr, smp.payload, smp.attachment)
+            item = (smp.key_expr, smp.payload, smp.attachment, smp.arrived)
             if item[0] in seen:
                 self._carry.append(item)
                 break
@@ -556,6 +576,16 @@ class InferNode:
         stack.callback(queryable.undeclare)
         log.info("serving bearing %s", bearing_id)
         return pubs[0], pubs[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Admitted:
+    """A state block that passed its checks: its stream, message, ring-state estimate and arrival (monotonic s)."""
+
+    stream: BearingStream
+    state: wire.Message
+    est: StateEstimate
+    arrived: float | None
 
 
 def _slice(pred: Any, lo: int, hi: int) -> _Part:

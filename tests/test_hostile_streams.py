@@ -212,3 +212,30 @@ def test_recorder_duplicate_warnings_are_rate_limited(tmp_path, caplog):
     assert rec.duplicates == 3000 and rec.stats()["seq_rejected"] == {"duplicate_seq": 3000}
     lines = [r for r in caplog.records if "duplicate_seq" in r.getMessage()]
     assert len(lines) == REJECT_LOG_FIRST + 3  # the first 20, then #1000, #2000, #3000
+
+
+def test_latency_stages_add_up_to_the_latency():
+    """The node's transport / wait / service split of each block's latency: from ``sent`` to the inbox, in the
+    inbox, in the node; they sum to the block's latency, and a block sent 50 ms ago that waited 20 ms shows it."""
+    import time
+
+    from infer_node.node import STAGES
+
+    sim = Simulator(CFG, max_load=13000)
+    infer = InferNode(None, CFG, ExactEstimator())  # type: ignore[arg-type]
+    for seq in range(3):
+        b = sim.advance(np.tile([0.0, -13000.0], (N, 1)), 3000 * RPM)
+        st = wire.state_message("b0", seq, CFG, b, sent=time.time() - 0.050)
+        assert len(infer.handle_batch([("twin/state/b0", wire.encode(st), None, time.monotonic() - 0.020)])) == 1
+    assert len(infer._stages) == len(infer._latency) == 3
+    for (transport, wait, service), lat in zip(infer._stages, infer._latency, strict=True):
+        assert transport + wait + service == pytest.approx(lat, abs=1e-4)
+        assert transport == pytest.approx(0.030, abs=0.005) and wait == pytest.approx(0.020, abs=0.005)
+        assert 0 < service < 0.05
+    st = infer.stats()
+    assert st["transport_p50_s"] == pytest.approx(0.030, abs=0.005)
+    assert st["wait_p99_s"] == pytest.approx(0.020, abs=0.005)
+    assert {f"{s}_p{q}_s" for s in STAGES for q in (50, 99)} <= set(st)
+    b = sim.advance(np.tile([0.0, -13000.0], (N, 1)), 3000 * RPM)
+    infer.handle(wire.encode(wire.state_message("b0", 3, CFG, b, sent=time.time())))  # no arrival time: no split
+    assert len(infer._stages) == 3 and len(infer._latency) == 4
