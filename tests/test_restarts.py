@@ -63,8 +63,9 @@ def test_blocks_published_while_the_router_is_down_are_recovered(tmp_path):
 
 
 def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
-    """SIGKILL the inference node, then the recorder, mid-run: both restarted, every block answered and
-    recorded (recovered from the caches), exit 0; every segment but the one open at the kill verifies."""
+    """SIGKILL the inference node, then the recorder, mid-run: both restarted within 2.5 s (the first backoff is
+    0.5 s; a summary line only every 30 s), every block answered and recorded (recovered from the caches), exit 0;
+    every segment but the one open at the kill verifies."""
     # the caches live in the publishers' processes: the restarted recorder (6-10 s to come back on a busy machine,
     # at nice 19) must be up before the simulator ends, or the blocks it missed are gone (a 14 s stream lost them
     # now and then)
@@ -72,7 +73,7 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
     rrd = tmp_path / "f.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "twin.cli", "up", "--port", str(port), "--record", str(rrd),
                              "--duration", str(duration), "--segment", "3", "--sample-rate", str(rate),
-                             "--block", str(block)], stdout=subprocess.PIPE,
+                             "--block", str(block), "--summary-period", "30"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     def node_pid(module: str) -> int:
@@ -89,9 +90,16 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
         while "nodes ready" not in (line := proc.stdout.readline()):
             assert line, proc.stderr.read()
         time.sleep(3)
-        os.kill(node_pid("infer_node"), signal.SIGKILL)
-        time.sleep(4)  # the recorder's open segment then starts after the restarted inference node's resume point
-        os.kill(node_pid("viz"), signal.SIGKILL)
+        respawned = []
+        for module, then in (("infer_node", 4.0), ("viz", 0.0)):
+            # the recorder's open segment then starts after the restarted inference node's resume point
+            pid = node_pid(module)
+            os.kill(pid, signal.SIGKILL)
+            killed = time.monotonic()
+            while time.monotonic() - killed < 10 and _pid_or_none(node_pid, module) in (None, pid):
+                time.sleep(0.05)
+            respawned.append(time.monotonic() - killed)
+            time.sleep(max(0.0, then - respawned[-1]))
         out, err = proc.communicate(timeout=150)
     finally:
         if proc.poll() is None:
@@ -99,6 +107,7 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
             proc.wait()
     blocks = round(duration * rate / block)
     assert proc.returncode == 0, out + err
+    assert max(respawned) < 2.5, respawned  # 0.5 s backoff + at most 0.2 s to notice + the spawn
     assert re.search(rf"published {blocks}, answered \d+, recorded \d+, paired \d+ \({blocks} distinct\), lost 0",
                      out), out
     assert "restarts: infer 1, viz 1" in out
@@ -110,3 +119,11 @@ def test_twin_up_restarts_killed_nodes_and_loses_nothing(tmp_path):
     # every sample is in the complete segments: what the killed recorder's open segment held, its successor
     # recorded again from the caches (20 s, more than a segment)
     np.testing.assert_allclose(t, np.arange(blocks * block) / rate, atol=1e-9)
+
+
+def _pid_or_none(find, module: str) -> int | None:
+    """``find(module)``, or None while no such process runs."""
+    try:
+        return find(module)
+    except AssertionError:
+        return None

@@ -60,6 +60,12 @@ DRAIN_POLL = 0.3
 #: at most max
 RESTART_BUDGET = 5
 BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.5, 8.0
+#: s between checks of the nodes' processes: a node that died is restarted its backoff later, whatever the
+#: --summary-period (checked only once per summary line, a SIGKILLed node came back 7-11 s later in the soak)
+SUPERVISE_S = 0.2
+#: s between the nodes' info replies twin up keeps (a restarted inference node resumes after the last block its
+#: predecessor reported; a killed recorder's last report counts what it paired), whatever the --summary-period
+INFO_S = 1.0
 #: the nodes, in the order they stop (the simulator first, the recorder last)
 NODE_ORDER = ("sim", "infer", "monitor", "viz")
 #: s of stream a restarted inference node answers again before the last block its predecessor reported answered:
@@ -650,16 +656,24 @@ def run(args: argparse.Namespace) -> int:
                   flush=True)
         t0 = time.monotonic()
         sims: dict[tuple[str, str], dict[str, Any]] = {}  # a fleet's simulator replies, the last of each bearing
-        while not stop.wait(args.summary_period):
+        next_info, next_line = t0 + INFO_S, t0 + args.summary_period
+        while not stop.wait(SUPERVISE_S):
             twin.supervise()
+            done = "sim" in twin.finished
+            now = time.monotonic()
+            if not done and now < next_info and now < next_line:
+                continue
+            next_info = now + INFO_S
             if args.bearings:
                 got = twin.fleet_info()
                 sims.update({k: v for k, v in got.items() if k[1] == "sim"})
                 line = _fmt_fleet(got, args.bearings)
             else:
                 line = _fmt(twin.info())
-            print(f"[{time.monotonic() - t0:6.1f} s] {line}", flush=True)
-            if "sim" in twin.finished:
+            if done or now >= next_line:
+                next_line = now + args.summary_period
+                print(f"[{now - t0:6.1f} s] {line}", flush=True)
+            if done:
                 break
         twin.info()  # the simulator's last count before it is stopped
         if twin.procs["sim"].poll() is None:
