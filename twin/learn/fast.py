@@ -594,6 +594,17 @@ def _mlp_names(c: GNNConfig) -> list[tuple[str, bool]]:
     return names + [("gnn.edge_decoder", False), ("gnn.node_decoder", False)]
 
 
+def _linear(name: str, q: int) -> str:
+    """State-dict prefix of linear layer ``q`` of MLP ``name`` (:func:`twin.learn.network.mlp`: Linear, ReLU, ...,
+    Linear, then the LayerNorm if any)."""
+    return f"{name}.{2 * q}"
+
+
+def _norm(name: str, mlp_layers: int) -> str:
+    """State-dict prefix of the LayerNorm of MLP ``name`` (after its ``mlp_layers`` + 1 linear layers)."""
+    return f"{name}.{2 * mlp_layers + 1}"
+
+
 def _mlp_shapes(c: GNNConfig) -> list[list[tuple[int, int]]]:
     """(inputs, outputs) of each linear layer of each MLP of :func:`_mlp_names`."""
     ins = [c.node_in, c.edge_in] + [3 * c.latent, 2 * c.latent] * c.blocks + [c.latent, c.latent]
@@ -607,9 +618,9 @@ def _checked(weights: Mapping[str, np.ndarray], c: GNNConfig) -> dict[str, np.nd
     want: dict[str, tuple[int, ...]] = {"exponent": ()}
     for (name, norm), shapes in zip(_mlp_names(c), _mlp_shapes(c), strict=True):
         for q, (k, o) in enumerate(shapes):
-            want[f"{name}.{2 * q}.weight"], want[f"{name}.{2 * q}.bias"] = (o, k), (o,)
+            want[f"{_linear(name, q)}.weight"], want[f"{_linear(name, q)}.bias"] = (o, k), (o,)
         if norm:
-            ln = f"{name}.{2 * len(shapes) - 1}"
+            ln = _norm(name, c.mlp_layers)
             want[f"{ln}.weight"] = want[f"{ln}.bias"] = (shapes[-1][1],)
     missing, unexpected = sorted(set(want) - set(weights)), sorted(set(weights) - set(want))
     bad = [f"{k}: {tuple(np.shape(weights[k]))} for {want[k]}" for k in sorted(set(want) & set(weights))
@@ -625,12 +636,12 @@ def _checked(weights: Mapping[str, np.ndarray], c: GNNConfig) -> dict[str, np.nd
 def _mlp_row(w: dict[str, np.ndarray], name: str, layers: int, x: np.ndarray) -> np.ndarray:
     """One MLP of the network on float32 rows ``x`` (ReLU hidden layers, then the LayerNorm), as torch runs it."""
     for q in range(layers + 1):
-        x = x @ w[f"{name}.{2 * q}.weight"].T + w[f"{name}.{2 * q}.bias"]
+        x = x @ w[f"{_linear(name, q)}.weight"].T + w[f"{_linear(name, q)}.bias"]
         if q < layers:
             x = np.maximum(x, np.float32(0.0))
     mu = x.mean(-1, keepdims=True)
     var = ((x - mu) ** 2).mean(-1, keepdims=True)
-    ln = f"{name}.{2 * layers + 1}"
+    ln = _norm(name, layers)
     return (x - mu) / np.sqrt(var + np.float32(LAYER_NORM_EPS)) * w[f"{ln}.weight"] + w[f"{ln}.bias"]
 
 
@@ -660,10 +671,10 @@ def pack(weights: Mapping[str, np.ndarray], spec: ModelSpec, norm: Normalization
     norms = np.full((len(names), 2), -1, np.int64)
     for m, (name, has_norm) in enumerate(names):
         for q in range(nl):
-            wt = w[f"{name}.{2 * q}.weight"].T  # (k, c)
-            layers[m, q] = (put(wt), put(w[f"{name}.{2 * q}.bias"]), wt.shape[0], wt.shape[1])
+            wt = w[f"{_linear(name, q)}.weight"].T  # (k, c)
+            layers[m, q] = (put(wt), put(w[f"{_linear(name, q)}.bias"]), wt.shape[0], wt.shape[1])
         if has_norm:
-            ln = f"{name}.{2 * nl - 1}"
+            ln = _norm(name, c.mlp_layers)
             norms[m] = (put(w[f"{ln}.weight"]), put(w[f"{ln}.bias"]))
     # per-model constants: the rollers' node inputs are the same in every graph
     x_roll = np.zeros((1, NODE_FEATURES))
@@ -671,9 +682,10 @@ def pack(weights: Mapping[str, np.ndarray], spec: ModelSpec, norm: Normalization
     x_roll = ((x_roll - np.asarray(norm.node_mean)) / np.asarray(norm.node_std)).astype(np.float32)
     h_roll = _mlp_row(w, "gnn.node_encoder", c.mlp_layers, x_roll)  # (1, latent)
     lat = c.latent
-    w_e, w_n = w["gnn.processor.0.edge_mlp.0.weight"], w["gnn.processor.0.node_mlp.0.weight"]
+    first_edge, first_node = _linear("gnn.processor.0.edge_mlp", 0), _linear("gnn.processor.0.node_mlp", 0)
+    w_e, w_n = w[f"{first_edge}.weight"], w[f"{first_node}.weight"]
     cs, cr = h_roll @ w_e[:, lat:2 * lat].T, h_roll @ w_e[:, 2 * lat:].T
-    cn = w["gnn.processor.0.node_mlp.0.bias"] + h_roll @ w_n[:, :lat].T
+    cn = w[f"{first_node}.bias"] + h_roll @ w_n[:, :lat].T
     consts = np.array([put(h_roll), put(cs), put(cr), put(cn)], np.int64)
     gscale = np.asarray(norm.ground_scale, np.float32)
     scal32 = np.array([LAYER_NORM_EPS, np.float32(math.log(norm.load_scale)), w["exponent"], gscale[1], gscale[2]],
@@ -698,8 +710,6 @@ class FastForward:
         if not supports(spec):
             raise ValueError(f"no fast path for a {spec.decoder} decoder / {spec.feature_set} model "
                              f"of widths {spec.latent}/{spec.hidden}")
-        self.spec = spec
-        self.config: GNNConfig = spec.network()
         self._packed = pack(weights, spec, norm)
         self._params: list = []
         self._versions: tuple[int, ...] = ()
