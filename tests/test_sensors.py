@@ -36,6 +36,47 @@ def test_noise_is_a_pure_function_of_seed_channel_and_sample():
     assert abs(big.mean()) < 0.01 and abs(big.std() - 1.0) < 0.01
     assert abs(np.corrcoef(big[:, 0], big[:, 1])[0, 1]) < 0.01
 
+def _reference_normals(seed: int, channel: int, start: int, n: int) -> np.ndarray:
+    """The noise as the module defines it, from a fresh generator: Philox keyed by (seed, channel), advanced to
+    sample ``start``, 4 words per sample, Box-Muller on the top 53 bits of the first two."""
+    bits = np.random.Philox(key=[seed, channel])
+    bits.advance(start)
+    raw = bits.random_raw(4 * n).reshape(n, 4)
+    u1 = ((raw[:, 0] >> np.uint64(11)).astype(np.float64) + 1.0) / 2.0**53
+    u2 = (raw[:, 1] >> np.uint64(11)).astype(np.float64) / 2.0**53
+    r = np.sqrt(-2.0 * np.log(u1))
+    return np.stack([r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)], axis=1)
+
+
+def test_noise_is_the_fresh_generators_bit_for_bit_in_any_thread():
+    """The generator reused per thread (its state reset for each channel) gives a fresh generator's numbers."""
+    import threading
+
+    from twin.physics.sensors import CHANNELS, measure, standard_normals, true_channels
+
+    cases = [(0, 0, 0, 1), (7, 4, 123_456_789, 100), (2**40 + 3, 2, 2**50, 257), (5, 1, 99, 0)]
+    for seed, ch, start, n in cases:
+        np.testing.assert_array_equal(standard_normal(seed, ch, start, n), _reference_normals(seed, ch, start, n))
+    many = standard_normals(3, [4, 0, 2], 1000, 50)
+    for got, ch in zip(many, (4, 0, 2), strict=True):
+        np.testing.assert_array_equal(got, _reference_normals(3, ch, 1000, 50))
+    cfg, z = BearingConfig(), np.zeros((40, 2))
+    spec = SensorSpec(noise_acc=0.0, seed=9)  # a channel without noise keeps its index for the others
+    got = measure(spec, true_channels(cfg, z, z, z, z, z), start=500)
+    for i, c in enumerate(CHANNELS):
+        want = np.zeros((40, 2)) if c.endswith("acc") else spec.noise(c) * _reference_normals(9, i, 500, 40)
+        np.testing.assert_array_equal(getattr(got, c), want)
+    results: list[np.ndarray] = []
+    threads = [threading.Thread(target=lambda: results.extend(standard_normal(11, 1, 7, 2000) for _ in range(50)))
+               for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    want = _reference_normals(11, 1, 7, 2000)
+    assert len(results) == 200 and all(np.array_equal(r, want) for r in results)
+
+
 
 def test_a_stream_in_blocks_is_measured_like_one_run(case):
     spec = SensorSpec(quant_acc=0.05)

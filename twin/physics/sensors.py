@@ -24,6 +24,8 @@ normals by Box-Muller. A stream cut into blocks therefore gets exactly the noise
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -148,18 +150,45 @@ class Measurements:
         return cls(*out)
 
 
-def standard_normal(seed: int, channel: int, start: int, n: int) -> np.ndarray:
-    """(n, 2) standard normals of samples ``start`` .. ``start + n - 1`` of one channel: a pure function of
-    (seed, channel, sample index), so any split into blocks gives the same numbers."""
+def _raw_words(bits: np.random.Philox, seed: int, channel: int, start: int, n: int) -> np.ndarray:
+    """The (n, 4) uint64 words of samples ``start`` .. ``start + n - 1`` of channel ``channel``: ``bits`` is set to
+    the fresh state of ``Philox(key=[seed, channel])`` (a new generator gathers OS entropy for its unused seed
+    sequence: 4x the cost) and advanced to ``start``."""
+    bits.state = {"bit_generator": "Philox", "state": {"counter": np.zeros(4, dtype=np.uint64),
+                                                       "key": np.array([seed, channel], dtype=np.uint64)},
+                  "buffer": np.zeros(4, dtype=np.uint64), "buffer_pos": 4, "has_uint32": 0, "uinteger": 0}
+    bits.advance(int(start))
+    return bits.random_raw(_WORDS_PER_SAMPLE * n).reshape(n, _WORDS_PER_SAMPLE)
+
+
+def standard_normals(seed: int, channels: Sequence[int], start: int, n: int) -> np.ndarray:
+    """(len(channels), n, 2) standard normals of samples ``start`` .. ``start + n - 1`` of each channel: a pure
+    function of (seed, channel, sample index), so any split into blocks gives the same numbers."""
     if start < 0 or n < 0:
         raise TwinError(f"noise samples must start at >= 0, got start {start}, n {n}")
-    bits = np.random.Philox(key=[int(seed), int(channel)])
-    bits.advance(int(start))
-    raw = bits.random_raw(_WORDS_PER_SAMPLE * n).reshape(n, _WORDS_PER_SAMPLE)
-    u1 = ((raw[:, 0] >> np.uint64(11)).astype(np.float64) + 1.0) * _TO_UNIT  # (0, 1]: log is finite
-    u2 = (raw[:, 1] >> np.uint64(11)).astype(np.float64) * _TO_UNIT
+    bits = _philox()
+    raw = np.stack([_raw_words(bits, int(seed), int(c), start, n) for c in channels]) if len(channels) else \
+        np.zeros((0, n, _WORDS_PER_SAMPLE), dtype=np.uint64)
+    u1 = ((raw[..., 0] >> np.uint64(11)).astype(np.float64) + 1.0) * _TO_UNIT  # (0, 1]: log is finite
+    u2 = (raw[..., 1] >> np.uint64(11)).astype(np.float64) * _TO_UNIT
     r = np.sqrt(-2.0 * np.log(u1))
-    return np.stack([r * np.cos(2.0 * np.pi * u2), r * np.sin(2.0 * np.pi * u2)], axis=1)
+    return np.stack([r * np.cos(2.0 * np.pi * u2), r * np.sin(2.0 * np.pi * u2)], axis=-1)
+
+
+def standard_normal(seed: int, channel: int, start: int, n: int) -> np.ndarray:
+    """(n, 2) standard normals of samples ``start`` .. ``start + n - 1`` of one channel (:func:`standard_normals`)."""
+    return standard_normals(seed, (channel,), start, n)[0]
+
+
+_LOCAL = threading.local()
+
+
+def _philox() -> np.random.Philox:
+    """This thread's Philox generator, whose state :func:`_raw_words` sets for each channel."""
+    bits = getattr(_LOCAL, "philox", None)
+    if bits is None:
+        bits = _LOCAL.philox = np.random.Philox(key=[0, 0])
+    return bits
 
 
 def true_channels(cfg: BearingConfig, ir_pos: np.ndarray, or_pos: np.ndarray, ir_force: np.ndarray,
@@ -174,12 +203,13 @@ def measure(spec: SensorSpec, exact: Measurements, start: int = 0) -> Measuremen
     """The sensors' readings of the exact channels ``exact`` of samples ``start`` .. ``start + n - 1`` of a
     stream: noise (and quantisation) per :class:`SensorSpec`; sample indices key the noise."""
     n = len(exact)
+    noisy = [i for i, c in enumerate(CHANNELS) if spec.noise(c) > 0]
+    noise = dict(zip(noisy, standard_normals(spec.seed, noisy, start, n), strict=True))
     out = []
     for i, c in enumerate(CHANNELS):
         x = np.array(getattr(exact, c), dtype=np.float64)
-        sigma = spec.noise(c)
-        if sigma > 0:
-            x = x + sigma * standard_normal(spec.seed, i, start, n)
+        if i in noise:
+            x = x + spec.noise(c) * noise[i]
         q = spec.quantum(c)
         if q is not None:
             x = q * np.round(x / q)
