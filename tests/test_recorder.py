@@ -247,7 +247,7 @@ def test_rollers_turn_with_the_cage(tmp_path):
         pos.append(xy)
     assert np.all(np.linalg.norm(pos[1] - pos[0], axis=1) > 5.0)  # 0.3 rad on a 33 mm radius: ~10 mm each
     # the labels turn with the rollers: roller 0's index sits outside it
-    lab = [v for t, v in timed(path, f"{vr.DRAWING}/labels", "Points2D:labels") if abs(t - last_t(2)) < 1e-9][0]
+    lab = static(path, f"{vr.DRAWING}/labels", "Points2D:labels")  # the indices: static, the positions per frame
     xy_lab = [v for t, v in timed(path, f"{vr.DRAWING}/labels", "Points2D:positions")
               if abs(t - last_t(2)) < 1e-9][0]
     assert lab[0] == "0" and np.dot(xy_lab[0], pos[2][0]) > 0.99 * np.linalg.norm(xy_lab[0]) * rp
@@ -291,10 +291,32 @@ def test_colour_scale_is_fixed(tmp_path):
     # the legend: a static colour bar with its ticks, and loads outside the ring on the loaded rollers only
     ticks = static(path, f"{vr.DRAWING}/colorbar_ticks", "Points2D:labels")
     assert ticks[:5] == ["0 kN", "2 kN", "4 kN", "6 kN", "8 kN"]
-    ids = dict(timed(path, f"{vr.DRAWING}/labels", "Points2D:labels"))[last_t(1)]
+    ids = static(path, f"{vr.DRAWING}/labels", "Points2D:labels")
     loads = dict(timed(path, f"{vr.DRAWING}/load_labels", "Points2D:labels"))[last_t(1)]
     assert ids == [str(j) for j in range(z)] and loads == ["6.0 kN" if top < other else "3.0 kN",
                                                            "3.0 kN" if top < other else "6.0 kN"]
+
+
+def test_drawing_frames_log_only_what_changes(tmp_path):
+    """Radii, colours of the labels, the roller indices and draw orders are static (once per file); a frame logs
+    positions, roller colours, the load-zone strip, the load vector and the load labels, nothing else."""
+    cfg = CFG
+    path, rec = record(tmp_path, [messages(cfg, s, loads_under(cfg, cfg.roller_angles(), 3500.0)) for s in (0, 1)])
+    assert rec.drawings == 2
+    per_frame = {"rollers": {"Points2D:positions", "Points2D:colors"}, "load_zone": {"LineStrips2D:strips"},
+                 "labels": {"Points2D:positions"}, "load_labels": {"Points2D:positions", "Points2D:labels"},
+                 "external_load": {"Arrows2D:vectors", "Arrows2D:labels"}}
+    for name, want in per_frame.items():
+        cols = set()
+        for c in chunks(path, f"{vr.DRAWING}/{name}"):
+            if not c.is_static:
+                cols |= {f for f in c.to_record_batch().schema.names if ":" in f}
+        assert cols == want, (name, cols)
+    d = cfg.roller_diameter * 1e3
+    assert static(path, f"{vr.DRAWING}/rollers", "Points2D:radii") == [d / 2]
+    assert static(path, f"{vr.DRAWING}/labels", "Points2D:labels") == [str(j) for j in range(cfg.n_rollers)]
+    assert static(path, f"{vr.DRAWING}/external_load", "Arrows2D:origins") == [[0.0, 0.0]]
+    assert static(path, f"{vr.DRAWING}/load_zone", "LineStrips2D:draw_order") == [5.0]
 
 
 @pytest.mark.parametrize("order", ["state first", "loads first"])

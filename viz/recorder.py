@@ -431,6 +431,17 @@ class Recorder:
                                                     colors=(140, 140, 140), radii=0.25, draw_order=10.0), static=True)
         rec.log(f"{DRAWING}/cage", rr.LineStrips2D([_circle(cfg.pitch_diameter / 2 * mm)], colors=(140, 140, 140),
                                                    radii=0.08, draw_order=11.0), static=True)
+        # the frames' constant parts (each frame logs positions, colours, strips, vectors and the load labels)
+        rec.log(f"{DRAWING}/rollers", rr.Points2D.from_fields(radii=d / 2, draw_order=30.0), static=True)
+        rec.log(f"{DRAWING}/load_zone", rr.LineStrips2D.from_fields(colors=LOAD_ZONE_COLOR, radii=d / 2 + 1.5,
+                                                                    draw_order=5.0), static=True)
+        rec.log(f"{DRAWING}/labels", rr.Points2D.from_fields(radii=0.01, colors=LABEL_COLOR, show_labels=True,
+                                                             labels=[str(j) for j in range(cfg.n_rollers)],
+                                                             draw_order=40.0), static=True)
+        rec.log(f"{DRAWING}/load_labels", rr.Points2D.from_fields(radii=0.01, colors=LABEL_COLOR, show_labels=True,
+                                                                  draw_order=40.0), static=True)
+        rec.log(f"{DRAWING}/external_load", rr.Arrows2D.from_fields(origins=[[0.0, 0.0]], colors=LABEL_COLOR, radii=0.6,
+                                                                    show_labels=True, draw_order=35.0), static=True)
         dents = [dft for dft in getattr(cfg, "defects", ()) if getattr(dft, "kind", None) == "outer"]
         if dents:  # outer-race defects stay put in the ground frame
             arcs = [_circle(ro, dft.angle - max(dft.length, 1e-4) / 2 / cfg.outer_race_radius,
@@ -596,29 +607,23 @@ class Recorder:
         rp, ro, d = cfg.pitch_diameter / 2 * mm, cfg.outer_race_radius * mm, cfg.roller_diameter * mm
         e = np.stack([np.cos(ang), np.sin(ang)], -1)
         rec.set_time(TIMELINE, duration=t)
-        rec.log(f"{DRAWING}/rollers", rr.Points2D(rp * e, radii=d / 2, colors=load_colors(q, self.q_range),
-                                                  draw_order=30.0))
+        # only what changes between frames; the rest is static (:meth:`_static_drawing`), a third of the cost
+        rec.log(f"{DRAWING}/rollers", rr.Points2D.from_fields(positions=rp * e, colors=load_colors(q, self.q_range)))
         q_max = float(q.max())
         loaded = q > LOADED_FRACTION * q_max if q_max > 0 else np.zeros(len(q), dtype=bool)
         arc = load_zone_arc(ang, loaded, (d / 2 + 1.0) / rp)
         strips = [] if arc is None else [_circle(rp, arc[0], arc[1], max(8, int(np.degrees(arc[1] - arc[0]))))]
-        rec.log(f"{DRAWING}/load_zone", rr.LineStrips2D(strips, colors=LOAD_ZONE_COLOR, radii=d / 2 + 1.5,
-                                                        draw_order=5.0))
+        rec.log(f"{DRAWING}/load_zone", rr.LineStrips2D.from_fields(strips=strips))
         # labels radially outside the outer ring, on the view's background (a label's text takes its point's
         # colour, which would not read on a roller of every colour; a label shows one line): every index just
         # outside the ring, the loads of the loaded rollers further out
-        rec.log(f"{DRAWING}/labels", rr.Points2D((ro + 0.85 * d) * e, radii=0.01, colors=LABEL_COLOR,
-                                                 labels=[str(j) for j in range(len(q))], show_labels=True,
-                                                 draw_order=40.0))
-        rec.log(f"{DRAWING}/load_labels", rr.Points2D((ro + 1.75 * d) * e[loaded], radii=0.01, colors=LABEL_COLOR,
-                                                      labels=[f"{v / 1e3:.1f} kN" for v in q[loaded]],
-                                                      show_labels=True, draw_order=40.0))
+        rec.log(f"{DRAWING}/labels", rr.Points2D.from_fields(positions=(ro + 0.85 * d) * e))
+        rec.log(f"{DRAWING}/load_labels", rr.Points2D.from_fields(positions=(ro + 1.75 * d) * e[loaded],
+                                                                  labels=[f"{v / 1e3:.1f} kN" for v in q[loaded]]))
         f = float(np.hypot(*f_ext))
         # length 0.9 r_i at the load whose largest roller load is q_range (Stribeck: Q_max = 4.08 F / Z)
         vec = f_ext * (0.9 * cfg.inner_race_radius * mm * 4.08 / (len(q) * self.q_range))
-        rec.log(f"{DRAWING}/external_load", rr.Arrows2D(origins=[[0.0, 0.0]], vectors=[vec], colors=LABEL_COLOR,
-                                                        radii=0.6, labels=[f"F {f / 1e3:.1f} kN"],
-                                                        show_labels=True, draw_order=35.0))
+        rec.log(f"{DRAWING}/external_load", rr.Arrows2D.from_fields(vectors=[vec], labels=[f"F {f / 1e3:.1f} kN"]))
         self.drawings += 1
 
     def _pair(self, msg: wire.Message, key: tuple[str, int], t: np.ndarray, keep: np.ndarray | slice) -> None:
