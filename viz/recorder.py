@@ -51,7 +51,7 @@ import rerun.blueprint as rrb
 from twin.config import BearingConfig
 from twin.physics.contact import LOADED_FRACTION, contact_load
 from twin.physics.paper import DEFAULT_LOAD
-from twin.service import wire
+from twin.service import defaults, wire
 from twin.service.segments import segment_path
 from twin.service.stream import REJECT_LOG_EVERY, REJECT_LOG_FIRST, Rejects, SeqRanges, SeqTracker
 
@@ -61,7 +61,7 @@ TIMELINE = "sim_time"
 #: of 100, so an inference node that falls that far behind on a busy machine still gets its blocks paired)
 MAX_PENDING = 2048
 #: default s of stream time a series collects before it is sent as one column batch
-FLUSH_S = 0.25
+FLUSH_S = defaults.RECORD_FLUSH
 #: truth: a thin blue line, drawn over the GNN's wide translucent orange band (Rerun draws ``pred`` before
 #: ``truth``), so both stay visible where they coincide; mid-tone colours read on dark and light themes (RGBA)
 TRUTH_COLOR = (30, 90, 220, 255)

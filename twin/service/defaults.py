@@ -54,10 +54,12 @@ HEARTBEAT_S = 0.5
 SEGMENT_S = 60.0
 #: the recorder's rates (Hz of stream time): the per-roller loads, ring forces, state and error series keep at most
 #: RECORD_SERIES_RATE samples per second (every 10th at 10 kHz; the residuals keep every sample), the drawing at most
-#: RECORD_DRAW_RATE frames per second; each series goes out as one column batch per RECORD_FLUSH s of stream
+#: RECORD_DRAW_RATE frames per second; each series goes out as one column batch per RECORD_FLUSH s of stream (each
+#: batch costs rerun 0.2-0.3 ms of Python per entity whatever its length: 1 s instead of 0.25 s took the recorder's
+#: batches from 0.58 to 0.22 ms per block set at 10 kHz; a live viewer sees the series up to 1 s late)
 RECORD_SERIES_RATE = 1000.0
 RECORD_DRAW_RATE = 25.0
-RECORD_FLUSH = 0.25
+RECORD_FLUSH = 1.0
 #: samples waiting in the recorder's inbox above which it catches up without the drawing and the sensor panels (2 s
 #: of the default stream's 400 samples a second; they cost 0.7 of its 1.6 ms per block set, an ad-hoc timing on the
 #: slow host of 2026-12-20), and at or below which it resumes them
