@@ -25,6 +25,7 @@ bench: venv
 	test -d data/paper || .venv/bin/twin dataset --out data/paper
 	.venv/bin/python benchmarks/bench_models.py --data data/paper
 	.venv/bin/python benchmarks/bench_wire.py
+	.venv/bin/python benchmarks/bench_nodes.py
 	.venv/bin/python benchmarks/bench_startup.py
 	.venv/bin/python benchmarks/bench_live.py --duration 60
 	.venv/bin/python benchmarks/bench_live.py --duration 60 --model default

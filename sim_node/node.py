@@ -197,17 +197,24 @@ class SimNode:
         f = self.profile.forces(self.sim.sample, n, self.cfg.sample_period)
         return self.sim.advance(f, self.s.shaft_speeds(self.sim.sample, n, self.cfg.sample_period))
 
-    def publish(self, block: Any, pub_state: zenoh.Publisher, pub_truth: zenoh.Publisher, t_start: float) -> None:
-        """Publish an integrated block's state and truth with the next seq; ``t_start`` (monotonic s) is when the
-        stream started (for the lag)."""
+    def payloads(self, block: Any, seq: int, sent: float) -> tuple[bytes, bytes]:
+        """The encoded state (the sensors' readings of the block just integrated) and truth of ``block`` as block
+        ``seq``, stamped ``sent`` (Unix s)."""
         first = self.sim.sample - len(block.t)  # the block's first sample: the sensors' noise is keyed by it
         meas = measure(self.s.sensors, true_channels(self.cfg, block.ir_pos, block.or_pos, block.ir_force,
                                                      block.or_force, block.f_ext), start=first)
-        now = time.time()  # sent: the readings are taken, the block goes out now
-        state = wire.state_message(self.s.bearing_id, self.seq, self.cfg, block, meas, sent=now, stream=self.stream)
-        binary, enc = self.s.payload == "binary", self._encoding
-        pub_state.put(wire.encode(state, binary=binary), encoding=enc)
-        pub_truth.put(wire.encode(wire.truth_message(state, block, sent=now), binary=binary), encoding=enc)
+        state = wire.state_message(self.s.bearing_id, seq, self.cfg, block, meas, sent=sent, stream=self.stream)
+        binary = self.s.payload == "binary"
+        return (wire.encode(state, binary=binary),
+                wire.encode(wire.truth_message(state, block, sent=sent), binary=binary))
+
+    def publish(self, block: Any, pub_state: zenoh.Publisher, pub_truth: zenoh.Publisher, t_start: float) -> None:
+        """Publish an integrated block's state and truth with the next seq; ``t_start`` (monotonic s) is when the
+        stream started (for the lag)."""
+        # sent: the readings are taken, the block goes out now
+        state, truth = self.payloads(block, self.seq, time.time())
+        pub_state.put(state, encoding=self._encoding)
+        pub_truth.put(truth, encoding=self._encoding)
         with self._lock:
             self.seq += 1
             self.shaft_speed = float(block.shaft_speed[-1])
