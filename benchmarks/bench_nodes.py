@@ -72,7 +72,7 @@ def main() -> None:
     blocks = []
 
     def simulate(k: int) -> None:
-        state, truth = sim.payloads(sim.integrate(), k, time.time())
+        state, truth = sim.payloads(sim.integrate(), k)
         blocks.append((state, truth))
         sigs.append((keys.sign(wire.key("state", "b0"), state), keys.sign(wire.key("truth", "b0"), truth)))
 

@@ -197,12 +197,13 @@ class SimNode:
         f = self.profile.forces(self.sim.sample, n, self.cfg.sample_period)
         return self.sim.advance(f, self.s.shaft_speeds(self.sim.sample, n, self.cfg.sample_period))
 
-    def payloads(self, block: Any, seq: int, sent: float) -> tuple[bytes, bytes]:
+    def payloads(self, block: Any, seq: int) -> tuple[bytes, bytes]:
         """The encoded state (the sensors' readings of the block just integrated) and truth of ``block`` as block
-        ``seq``, stamped ``sent`` (Unix s)."""
+        ``seq``, stamped ``sent`` once the readings are taken (the encoding counts into the twin's latency)."""
         first = self.sim.sample - len(block.t)  # the block's first sample: the sensors' noise is keyed by it
         meas = measure(self.s.sensors, true_channels(self.cfg, block.ir_pos, block.or_pos, block.ir_force,
                                                      block.or_force, block.f_ext), start=first)
+        sent = time.time()  # the readings are taken, the block goes out now
         state = wire.state_message(self.s.bearing_id, seq, self.cfg, block, meas, sent=sent, stream=self.stream)
         binary = self.s.payload == "binary"
         return (wire.encode(state, binary=binary),
@@ -211,8 +212,7 @@ class SimNode:
     def publish(self, block: Any, pub_state: zenoh.Publisher, pub_truth: zenoh.Publisher, t_start: float) -> None:
         """Publish an integrated block's state and truth with the next seq; ``t_start`` (monotonic s) is when the
         stream started (for the lag)."""
-        # sent: the readings are taken, the block goes out now
-        state, truth = self.payloads(block, self.seq, time.time())
+        state, truth = self.payloads(block, self.seq)
         pub_state.put(state, encoding=self._encoding)
         pub_truth.put(truth, encoding=self._encoding)
         with self._lock:
