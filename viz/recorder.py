@@ -607,7 +607,7 @@ class Recorder:
         rp, ro, d = cfg.pitch_diameter / 2 * mm, cfg.outer_race_radius * mm, cfg.roller_diameter * mm
         e = np.stack([np.cos(ang), np.sin(ang)], -1)
         rec.set_time(TIMELINE, duration=t)
-        # only what changes between frames; the rest is static (:meth:`_static_drawing`), a third of the cost
+        # only what changes between frames; the rest is static (:meth:`_static_drawing`): half the cost of a frame
         rec.log(f"{DRAWING}/rollers", rr.Points2D.from_fields(positions=rp * e, colors=load_colors(q, self.q_range)))
         q_max = float(q.max())
         loaded = q > LOADED_FRACTION * q_max if q_max > 0 else np.zeros(len(q), dtype=bool)
