@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_nodes.py [--blocks 300] [--payload json|binary] [--flush S] [--draw-rate HZ]
 
 Builds ``--blocks`` blocks of the live twin's default stream (10 kHz, blocks of 100, Z = 15, 3000 rpm, the
-simulator's sensors; every message signed with a key and checked, as under ``twin up``; state and truth in the
-binary form, the predictions in ``--payload``) the way the nodes
+simulator's sensors; every message signed with a key and checked, as under ``twin up``; state and truth in
+``twin up``'s form (binary), the predictions in ``--payload``) the way the nodes
 build them, then feeds them, without Zenoh, to each node's own handler in this process: the simulator's
 ``integrate`` and ``payloads`` (its noise and encoding), the inference node's ``handle`` (checks, state
 estimate, the ``small`` model, encoding), the recorder node's ``handle`` of all four messages (into a real
@@ -66,17 +66,17 @@ def main() -> None:
     load_before = os.getloadavg()
     cfg = BearingConfig().replace(sample_period=1.0 / defaults.SAMPLE_RATE, integrator_step=defaults.INTEGRATOR_STEP)
     keys = Authenticator(new_key())  # every message signed and checked, as under twin up
-    sim = SimNode(None, cfg, SimSettings(shaft_speed=defaults.DEMO_SPEED_RPM * RPM, payload="binary"), auth=keys)
+    sim = SimNode(None, cfg, SimSettings(shaft_speed=defaults.DEMO_SPEED_RPM * RPM, payload=defaults.STATE_PAYLOAD),
+                  auth=keys)
     infer = InferNode(None, cfg, load_estimator(defaults.MODEL), payload=args.payload, auth=keys)
     n = args.blocks
-    blocks = []
+    blocks: list[tuple[bytes, bytes]] = []  # (state, truth) payloads
+    sigs: list[tuple[bytes | None, ...]] = []  # each block's HMACs, in the order of KINDS
 
     def simulate(k: int) -> None:
         state, truth = sim.payloads(sim.integrate(), k)
         blocks.append((state, truth))
         sigs.append((keys.sign(wire.key("state", "b0"), state), keys.sign(wire.key("truth", "b0"), truth)))
-
-    sigs: list[tuple[bytes | None, bytes | None]] = []
 
     sim_s = cpu_per_block(simulate, n)
     answers: list[tuple[bytes, bytes]] = []
@@ -99,8 +99,8 @@ def main() -> None:
                 assert viz.handle(wire.key(kind, "b0"), payload, sig), viz.rejects.counts
 
         viz_s = cpu_per_block(record, n)
-        viz.recorder.close()
-        paired = viz.recorder.paired
+        rec.close()
+        paired = rec.paired
     monitor = MonitorNode(None, cfg, auth=keys)
 
     def monitor_block(k: int) -> None:
@@ -111,7 +111,8 @@ def main() -> None:
     assert paired == n and monitor.monitor.paired == n and not monitor.rejects.total, (paired, monitor.rejects.counts)
     rate = defaults.SAMPLE_RATE / defaults.BLOCK
     print(f"default stream: {defaults.SAMPLE_RATE:g} Hz in blocks of {defaults.BLOCK} ({rate:g} blocks/s), "
-          f"{defaults.DEMO_SPEED_RPM:g} rpm, model {defaults.MODEL}, binary state and truth, {args.payload} "
+          f"{defaults.DEMO_SPEED_RPM:g} rpm, model {defaults.MODEL}, {defaults.STATE_PAYLOAD} state and truth, "
+          f"{args.payload} "
           f"predictions; recorder batches every {args.flush:g} s, {args.draw_rate:g} drawings per s; "
           f"{n - WARM_UP} blocks timed after {WARM_UP}")
     print(f"{'node':<10} {'ms per block':>12} {'share of a core':>16}")
