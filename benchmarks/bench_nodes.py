@@ -8,7 +8,8 @@ simulator's sensors; every message signed with a key and checked, as under ``twi
 build them, then feeds them, without Zenoh, to each node's own handler in this process: the simulator's
 ``integrate`` and ``payloads`` (its noise and encoding), the inference node's ``handle`` (checks, state
 estimate, the ``small`` model, encoding), the recorder node's ``handle`` of all four messages (into a real
-``.rrd`` in a temporary directory, at ``twin up``'s rates) and the monitor node's ``handle`` of all four. Each is
+``.rrd`` in a temporary directory, at ``twin up``'s rates) and the monitor node's ``handle`` of the three it
+takes (state, roller_loads, ring_forces). Each is
 timed on the process CPU clock (rerun's writer threads included) over the blocks after a warm-up, and printed
 in ms per block and as a share of one core at the stream's rate. The live figures of ``bench_live.py`` are
 higher: there every node shares the two cores (on this project's machines two hyperthreads of one physical
@@ -32,6 +33,7 @@ from twin.config import BearingConfig
 from twin.physics.contact import RPM
 from twin.service import defaults, wire
 from twin.service.auth import Authenticator, new_key
+from twin.service.monitoring import STREAMS as MONITOR_STREAMS
 from viz.node import RecorderNode
 from viz.recorder import Recorder
 
@@ -105,7 +107,8 @@ def main() -> None:
 
     def monitor_block(k: int) -> None:
         for kind, payload, sig in zip(KINDS, stream[k], sigs[k], strict=True):
-            monitor.handle(kind, payload, sig)
+            if kind in MONITOR_STREAMS:
+                monitor.handle(kind, payload, sig)
 
     monitor_s = cpu_per_block(monitor_block, n)
     assert paired == n and monitor.monitor.paired == n and not monitor.rejects.total, (paired, monitor.rejects.counts)

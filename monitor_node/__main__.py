@@ -12,12 +12,12 @@ from twin.service import defaults, node_cli, zenoh_io
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``twin-monitor`` parser: the shared node flags plus its own."""
-    p = node_cli.node_parser("twin-monitor", "Condition monitoring of one bearing: pair twin/state, twin/truth, "
-                                             "twin/roller_loads and twin/ring_forces by seq, and publish the health "
-                                             "of the last window on twin/health/<id> (contact pressure, s0, load, "
-                                             "life, characteristic frequencies, defect findings from the residual "
-                                             "measured - estimated outer-ring force) and edge-triggered events on "
-                                             "twin/alerts/<id>.")
+    p = node_cli.node_parser("twin-monitor", "Condition monitoring of one bearing: pair twin/state, "
+                                             "twin/roller_loads and twin/ring_forces by seq (no truth needed), "
+                                             "and publish the health of the last window on twin/health/<id> "
+                                             "(contact pressure, s0, load, life, characteristic frequencies, defect "
+                                             "findings from the residual measured - estimated outer-ring force) and "
+                                             "edge-triggered events on twin/alerts/<id>.")
     p.add_argument("--window", type=positive_float, default=defaults.MONITOR_WINDOW, metavar="S",
                    help=f"sliding window of stream time the indicators and the diagnosis look at "
                         f"(default {defaults.MONITOR_WINDOW:g})")

@@ -1,4 +1,4 @@
-"""The monitor node: state, truth and the twin's estimates in; health and alerts out, bad input counted."""
+"""The monitor node: the measured state and the twin's estimates in; health and alerts out, bad input counted."""
 
 from __future__ import annotations
 
@@ -23,12 +23,13 @@ POLL_S = 0.1
 
 
 class MonitorNode:
-    """Subscribes to the four streams of one bearing, feeds a :class:`twin.service.monitoring.Monitor`, publishes
-    its health documents on ``twin/health/<id>`` and its alerts on ``twin/alerts/<id>``.
+    """Subscribes to the state, roller_loads and ring_forces streams of one bearing (not the simulator's truth: a
+    plant has none), feeds a :class:`twin.service.monitoring.Monitor`, publishes its health documents on
+    ``twin/health/<id>`` and its alerts on ``twin/alerts/<id>``.
 
     It runs beside the inference node rather than inside it: the inference node keeps its per-block latency
-    budget, and the monitor reads the truth stream (the measured outer-ring force), which the inference node
-    does not. Every payload that breaks the wire contract, repeats or reorders ``seq`` is counted by reason,
+    budget, and the monitor reads the twin's estimates, which the inference node publishes only once it has
+    answered the block. Every payload that breaks the wire contract, repeats or reorders ``seq`` is counted by reason,
     logged and skipped.
     """
 
@@ -116,7 +117,7 @@ class MonitorNode:
         with NodeRuntime(self.session, "monitor", bid, self._info, subscribes=tuple(keys.values()),
                          publishes=wire.MONITOR_KINDS, auth=self.auth, cache_blocks=self.cache_blocks,
                          merge_inboxes=True) as rt:
-            inbox = rt.inbox(keys["state"])  # merged: the next sample of any of the four streams
+            inbox = rt.inbox(keys["state"])  # merged: the next sample of any of the three streams
             pubs = {kind: rt.publisher(kind) for kind in wire.MONITOR_KINDS}
             s = self.settings
             log.info("monitoring %s: window %g s, health every %g s on %s, alerts on %s (s0 limit %g)",

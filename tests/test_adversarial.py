@@ -127,12 +127,16 @@ def signed_seqs(inbox: zenoh_io.Inbox, keys: auth.Authenticator) -> list[int]:
     return out
 
 
+#: attacks per block on the truth key (the monitor does not subscribe to it)
+TRUTH_ATTACKS = 2
+
+
 def test_spoofed_blocks_are_refused_and_the_real_stream_flows(tmp_path, caplog):
     """Between the real (signed) blocks an attacker publishes, with the real next seq: unsigned state, truth and
     prediction blocks, blocks signed with another key, a real block altered under its own HMAC, a real state block
-    replayed on the truth key, a forged restart (a new stream id). Infer, recorder and monitor refuse every one as
-    unauthenticated; every real block is answered (contiguous seq), recorded, paired and monitored; the log stays
-    bounded."""
+    replayed on the truth key, a forged restart (a new stream id). Infer, recorder and monitor refuse every one they
+    subscribe to as unauthenticated (the monitor takes no truth); every real block is answered (contiguous seq),
+    recorded, paired and monitored; the log stays bounded."""
     caplog.set_level(logging.WARNING)
     real = real_stream()
     keys = auth.Authenticator(KEY)
@@ -166,7 +170,7 @@ def test_spoofed_blocks_are_refused_and_the_real_stream_flows(tmp_path, caplog):
                 pubs["state"].put(state)
                 pubs["truth"].put(truth)
             assert wait_for(lambda: rec.recorder.paired == K and mon.stats()["paired"] == K)
-            assert wait_for(lambda: rec.rejects.total == spoofed and mon.rejects.total == spoofed)
+            assert wait_for(lambda: rec.rejects.total == spoofed and mon.rejects.total == spoofed - TRUTH_ATTACKS * K)
             seqs = signed_seqs(out, keys)
             inf_stats, viz_stats, mon_stats = infer.stats(), rec.stats(), mon.stats()
             for p in (*pubs.values(), *evil.values()):
@@ -177,7 +181,7 @@ def test_spoofed_blocks_are_refused_and_the_real_stream_flows(tmp_path, caplog):
     assert inf_stats["rejected"] == {"unauthenticated": state_attacks * K} and inf_stats["restarts"] == 0
     assert viz_stats["rejected"] == {"unauthenticated": spoofed} and viz_stats["blocks"]["state"] == K
     assert viz_stats["restarts"] == 0 and viz_stats["seq_rejected"] == {}
-    assert mon_stats["rejected"] == {"unauthenticated": spoofed} and mon_stats["restarts"] == 0
+    assert mon_stats["rejected"] == {"unauthenticated": spoofed - TRUTH_ATTACKS * K} and mon_stats["restarts"] == 0
     assert sum(viz_stats["missed_blocks"].values()) == 0 and viz_stats["unpaired"] == 0
     # the recording holds the real loads only
     assert orjson.loads(real[0][0])["f_ext"][0][1] > -1e5

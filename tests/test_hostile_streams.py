@@ -18,6 +18,7 @@ from twin.physics.contact import RPM
 from twin.physics.profiles import LoadProfile
 from twin.physics.simulator import Simulator
 from twin.service import wire, zenoh_io
+from twin.service.monitoring import STREAMS
 from twin.service.stream import REJECT_LOG_FIRST, SeqTracker
 from viz.node import RecorderNode
 from viz.recorder import Recorder
@@ -149,14 +150,16 @@ def test_monitor_rejects_hostile_blocks_and_keeps_pairing():
         if seq == 2:
             assert mon.handle("state", tamper(payloads[0], t0=1e10)) == []
             assert mon.handle("state", tamper(payloads[0], seq=2**53)) == []
-            assert mon.handle("truth", joined(real[2][0], real[3][0]).replace(b"twin.state", b"twin.truth")) == []
+            assert mon.handle("ring_forces", joined(real[2][0], real[3][0]).replace(b"twin.state",
+                                                                                     b"twin.ring_forces")) == []
         for kind, p in zip(kinds, payloads, strict=True):
-            mon.handle(kind, p)
+            if kind in STREAMS:  # the monitor takes no truth
+                mon.handle(kind, p)
     assert mon.handle("state", real[0][0]) == []  # a forged restart after the last block: refused
     st = mon.stats()
     assert st["paired"] == K and st["rejected"]["bad_time"] == 1 and st["rejected"]["seq_jump"] == 1
     assert st["rejected"]["out_of_order_seq"] == 1 and st["restarts"] == 0
-    assert st["rejected_total"] == 4  # and the joined block on the truth key breaks that schema
+    assert st["rejected_total"] == 4  # and the joined block on the ring_forces key breaks that schema
 
 
 class RaisingEstimator(ExactEstimator):

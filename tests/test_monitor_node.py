@@ -24,7 +24,7 @@ from twin.errors import TwinError
 from twin.physics.contact import RPM
 from twin.physics.simulator import Simulator
 from twin.service import schemas, wire, zenoh_io
-from twin.service.monitoring import Monitor, MonitorSettings
+from twin.service.monitoring import STREAMS, Monitor, MonitorSettings
 
 CFG = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
 #: the example's dent (examples/bearing_with_dent.toml): outer race, top, 1 mm x 10 um
@@ -41,8 +41,9 @@ def schema_validator(kind: str) -> jsonschema.Draft202012Validator:
 
 def blocks(cfg: BearingConfig, n_blocks: int, load=LOAD, est: ExactEstimator | None = None, start_seq: int = 0,
            sim: Simulator | None = None) -> list[wire.Message]:
-    """state, truth, roller_loads, ring_forces of ``n_blocks`` blocks simulated with ``cfg`` at the demo speed, the
-    estimates by the exact physics of the HEALTHY bearing; ``load`` a number or a function of the block index."""
+    """state, roller_loads, ring_forces (the streams a plant has: no truth) of ``n_blocks`` blocks simulated with
+    ``cfg`` at the demo speed, the estimates by the exact physics of the HEALTHY bearing; ``load`` a number or a
+    function of the block index."""
     est = est or ExactEstimator()
     sim = sim or Simulator(cfg, max_load=2 * LOAD)
     out = []
@@ -51,7 +52,7 @@ def blocks(cfg: BearingConfig, n_blocks: int, load=LOAD, est: ExactEstimator | N
         b = sim.advance(np.tile([0.0, -f], (BLOCK, 1)), RPM_DEMO * RPM)
         st = wire.state_message("b0", start_seq + i, cfg, b)
         p = est.predict(CFG, b.ir_pos, b.ir_vel, b.or_pos, b.or_vel, b.f_ext, roller_angles=b.roller_angles)
-        out += [st, wire.truth_message(st, b), *wire.prediction_messages(st, p, est.model_id)]
+        out += [st, *wire.prediction_messages(st, p, est.model_id)]
     return out
 
 
@@ -131,6 +132,8 @@ def test_monitor_node_health_for_a_dent_and_for_the_healthy_bearing():
     st = info["stats"]
     assert st["published"] == {"health": 8, "alerts": 2} and st["restarts"] == 1 and st["rejected_total"] == 0
     assert st["findings"] == [] and st["min_s0"] == pytest.approx(6.8, abs=0.1) and st["unpaired"] == 0
+    # the simulator published its truth too; the monitor never took it (a plant has none)
+    assert st["received"] == {"state": 2 * n_blocks, "roller_loads": 2 * n_blocks, "ring_forces": 2 * n_blocks}
 
 
 def test_monitor_node_counts_and_survives_bad_input():
@@ -140,18 +143,18 @@ def test_monitor_node_counts_and_survives_bad_input():
     good = blocks(CFG, 2)
     with router(port), session(ep) as s_mon, session(ep) as s_pub:
         mon = MonitorNode(s_mon, CFG)
-        pubs = {k: zenoh_io.reliable_publisher(s_pub, wire.key(k, "b0")) for k in wire.KINDS}
+        pubs = {k: zenoh_io.reliable_publisher(s_pub, wire.key(k, "b0")) for k in STREAMS}
         with node_thread(mon.run):
             assert wait_for(lambda: all(p.matching_status.matching for p in pubs.values()))
             state = orjson.loads(wire.encode(good[0]))
             pubs["state"].put(b"{not json")
-            pubs["truth"].put(orjson.dumps({**state, "schema": wire.schema_id("state")}))  # a state on the truth key
+            pubs["roller_loads"].put(orjson.dumps(state))  # a state on the roller_loads key
             pubs["state"].put(orjson.dumps({**state, "schema": "twin.state.v1"}))
             pubs["state"].put(orjson.dumps({**state, "bearing_id": "b1"}))
             pubs["state"].put(orjson.dumps({**state, "shaft_speed": [-1.0] * BLOCK}))
             for m in good:
                 pubs[m.kind].put(wire.encode(m))
-            pubs["state"].put(wire.encode(good[4]))  # seq 1 again
+            pubs["state"].put(wire.encode(good[3]))  # seq 1 again
             assert wait_for(lambda: mon.stats()["rejected_total"] == 6 and mon.stats()["paired"] == 2)
         for p in pubs.values():
             p.undeclare()
@@ -181,7 +184,7 @@ def test_alerts_are_edge_triggered():
     # the dent stops pulsing (the accelerometer now reads the healthy bearing's net force, same motion): the finding
     # clears once the window has none of its pulses left, and only once
     clean = blocks(DENTED, 60, est=est, sim=sim, start_seq=180)
-    for state, _, _, rings in zip(*[iter(clean)] * 4, strict=True):
+    for state, _, rings in zip(*[iter(clean)] * 3, strict=True):
         state.arrays["or_acc"] = rings["or_force"] / DENTED.outer_mass
     docs = feed(mon, clean)
     alerts = [d for k, d in docs if k == "alerts"]
@@ -208,7 +211,7 @@ def test_window_restart_standstill_and_settings():
         b = sim.advance(np.tile([0.0, -LOAD], (BLOCK, 1)))
         st = wire.state_message("b0", i, CFG, b)
         p = est.predict(CFG, b.ir_pos, b.ir_vel, b.or_pos, b.or_vel, b.f_ext, roller_angles=b.roller_angles)
-        docs += feed(still, [st, wire.truth_message(st, b), *wire.prediction_messages(st, p, est.model_id)])
+        docs += feed(still, [st, *wire.prediction_messages(st, p, est.model_id)])
     ((kind, h),) = docs
     assert kind == "health" and h["frequencies"] is None and h["detector"] == "none" and h["findings"] == []
     assert h["mean_rpm"] == 0 and h["life_consumed"] == 0 and h["min_s0"] > 6 and "stands still" in h["notes"][0]

@@ -1,9 +1,9 @@
 """Live condition monitoring of one bearing: the logic of the monitor node (``twin-monitor``), without Zenoh.
 
-:class:`Monitor` takes the decoded blocks of the four streams of one bearing (state, truth, roller_loads,
-ring_forces), pairs them by ``seq`` (per stream restart, with a bounded number of blocks waiting for
-their partners, like the recorder), keeps a sliding window of the paired samples and, every
-``period_s`` of stream time, evaluates it:
+:class:`Monitor` takes the decoded blocks of the three streams of one bearing that a plant has (state,
+roller_loads, ring_forces: the sensors and the twin's estimates, never the simulator's truth), pairs them by
+``seq`` (per stream restart, with a bounded number of blocks waiting for their partners, like the recorder),
+keeps a sliding window of the paired samples and, every ``period_s`` of stream time, evaluates it:
 
 * indicators from the twin's roller loads (:mod:`twin.monitor.indicators`): largest Hertz contact
   pressure, smallest static safety factor s0, mean radial load, load zone, mean speed, the
@@ -45,8 +45,8 @@ from twin.monitor.residual import outer_residual
 from twin.service import defaults, wire
 from twin.service.stream import SeqTracker
 
-#: the streams the monitor pairs by seq
-STREAMS = ("state", "truth", "roller_loads", "ring_forces")
+#: the streams the monitor pairs by seq: the measured state and the twin's estimates (a plant has no truth stream)
+STREAMS = ("state", "roller_loads", "ring_forces")
 #: blocks kept waiting for their partners before they are counted unpaired and dropped
 MAX_PENDING = 512
 #: mean shaft speed (rpm) below which the bearing counts as standing still: no frequencies, no diagnosis
@@ -89,7 +89,7 @@ class MonitorSettings:
 
 @dataclass
 class PairedBlock:
-    """One block of samples whose four streams arrived: what the window keeps (SI units)."""
+    """One block of samples whose three streams arrived: what the window keeps (SI units)."""
 
     epoch: str  # the stream id
     seq: int
@@ -115,7 +115,7 @@ class PairedBlock:
 
 
 class Monitor:
-    """Pairs the four streams of one bearing, keeps the window, and evaluates health and alerts (see the module).
+    """Pairs the three streams of one bearing, keeps the window, and evaluates health and alerts (see the module).
 
     :meth:`add` takes a validated :class:`twin.service.wire.Message` of one of :data:`STREAMS` and returns the
     documents due: ``[("health", doc), ("alerts", doc), ...]`` (without ``schema``, ``bearing_id`` set). A repeated
@@ -164,7 +164,7 @@ class Monitor:
                 self.unpaired += 1
         if not all(key in pend[k] for k in STREAMS):
             return []
-        state, truth, loads, rings = (pend[k].pop(key) for k in STREAMS)
+        state, loads, rings = (pend[k].pop(key) for k in STREAMS)
         self.paired += 1
         block = PairedBlock(epoch=key[0], seq=msg.seq, t0=state.t0, dt=state.dt, shaft_speed=state["shaft_speed"],
                             cage_angle=state["cage_angle"], roller_angles=state["roller_angles"],
