@@ -143,7 +143,7 @@ class Measurements:
             a = np.ascontiguousarray(data[k], dtype=np.float64)
             if a.ndim != 2 or a.shape[1] != 2 or (n is not None and len(a) != n):
                 raise TwinError(f"measured channel {k} must have shape (n, 2) like the others, got {a.shape}")
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():
                 raise TwinError(f"measured channel {k} contains NaN or inf")
             n = len(a)
             out.append(a)

@@ -420,7 +420,7 @@ class StateEstimator:
                 cs, sn, per = self._cos0, self._sin0, False
             else:
                 ang = np.asarray(roller_angles, dtype=np.float64)
-                if ang.shape != (n, self.cfg.n_rollers) or not np.all(np.isfinite(ang)):
+                if ang.shape != (n, self.cfg.n_rollers) or not np.isfinite(ang).all():
                     raise TwinError(f"roller_angles must be finite with shape ({n}, {self.cfg.n_rollers})")
                 cs, sn, per = np.cos(ang), np.sin(ang), True
             bearing_kernel(m.ir_pos, m.or_pos, m.ir_acc, m.or_acc, m.f_ext, cs, sn, per, self._p, self._s,
