@@ -146,7 +146,7 @@ def main() -> None:
     ap.add_argument("--record", default="/tmp/bench_live.rrd")
     ap.add_argument("--payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
                     help="twin up --payload: the format of the inference node's predictions")
-    ap.add_argument("--state-payload", choices=wire.PAYLOAD_FORMATS, default=defaults.STATE_PAYLOAD,
+    ap.add_argument("--state-payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
                     help="twin up --state-payload: the format of the simulator's state and truth blocks")
     ap.add_argument("--model", default=defaults.MODEL,
                     help=f"twin up --model: the inference node's model (default {defaults.MODEL})")
@@ -252,7 +252,7 @@ def main() -> None:
           f"exit status {proc.returncode}")
     print(f"blocks answered: {len(arrivals)} (seq contiguous: {seqs == list(range(len(seqs)))})")
     print(f"payloads this client could not decode: {len(bad)}" + (f" (first: {bad[0]})" if bad else ""))
-    print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
+    print(f"latency state->roller_loads: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.2f} ms, "
           f"max {lat.max():.1f} ms")
     if state_lat:
         sl = np.array(state_lat) * 1e3

@@ -68,7 +68,7 @@ def main() -> None:
     load_before = os.getloadavg()
     cfg = BearingConfig().replace(sample_period=1.0 / defaults.SAMPLE_RATE, integrator_step=defaults.INTEGRATOR_STEP)
     keys = Authenticator(new_key())  # every message signed and checked, as under twin up
-    sim = SimNode(None, cfg, SimSettings(shaft_speed=defaults.DEMO_SPEED_RPM * RPM, payload=defaults.STATE_PAYLOAD),
+    sim = SimNode(None, cfg, SimSettings(shaft_speed=defaults.DEMO_SPEED_RPM * RPM, payload=defaults.PAYLOAD),
                   auth=keys)
     infer = InferNode(None, cfg, load_estimator(defaults.MODEL), payload=args.payload, auth=keys)
     n = args.blocks
@@ -114,7 +114,7 @@ def main() -> None:
     assert paired == n and monitor.monitor.paired == n and not monitor.rejects.total, (paired, monitor.rejects.counts)
     rate = defaults.SAMPLE_RATE / defaults.BLOCK
     print(f"default stream: {defaults.SAMPLE_RATE:g} Hz in blocks of {defaults.BLOCK} ({rate:g} blocks/s), "
-          f"{defaults.DEMO_SPEED_RPM:g} rpm, model {defaults.MODEL}, {defaults.STATE_PAYLOAD} state and truth, "
+          f"{defaults.DEMO_SPEED_RPM:g} rpm, model {defaults.MODEL}, {defaults.PAYLOAD} state and truth, "
           f"{args.payload} "
           f"predictions; recorder batches every {args.flush:g} s, {args.draw_rate:g} drawings per s; "
           f"{n - WARM_UP} blocks timed after {WARM_UP}")

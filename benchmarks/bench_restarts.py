@@ -74,8 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="busy processes at nice 0 beside the twin (default 2: one per core here)")
     p.add_argument("--sample-rate", type=int, default=RATE_HZ, help=f"the stream's Hz (default {RATE_HZ})")
     p.add_argument("--block", type=int, default=BLOCK, help=f"samples per block (default {BLOCK})")
-    p.add_argument("--state-payload", choices=("json", "binary"), default=defaults.STATE_PAYLOAD,
-                   help=f"the state and truth blocks' format (default {defaults.STATE_PAYLOAD}, as twin up)")
+    p.add_argument("--state-payload", choices=("json", "binary"), default=defaults.PAYLOAD,
+                   help=f"the state and truth blocks' format (default {defaults.PAYLOAD}, as twin up)")
     p.add_argument("--background-idle", action=argparse.BooleanOptionalAction, default=defaults.BACKGROUND_IDLE,
                    help="the recorder and the monitor at SCHED_IDLE (default as twin up)")
     p.add_argument("--port", type=int, default=17780, help="the router's loopback port (default 17780)")

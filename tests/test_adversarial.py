@@ -123,7 +123,7 @@ def signed_seqs(inbox: zenoh_io.Inbox, keys: auth.Authenticator) -> list[int]:
             keys.check(smp.key_expr, smp.payload, smp.attachment)
         except wire.WireError:
             continue
-        out.append(orjson.loads(smp.payload)["seq"])
+        out.append(wire.decode(smp.payload).seq)
     return out
 
 

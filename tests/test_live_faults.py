@@ -46,7 +46,7 @@ def drain_seqs(inbox: zenoh_io.Inbox) -> list[int]:
     """The seq of every sample waiting in ``inbox``."""
     out = []
     while (smp := inbox.get(timeout=0)) is not None:
-        out.append(orjson.loads(smp.payload)["seq"])
+        out.append(wire.decode(smp.payload).seq)
     return out
 
 

@@ -13,6 +13,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,3 +73,34 @@ def test_bad_input_is_one_line(tmp_path, cmd):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"twin {cmd.split()[1]}: error: "), r.stderr
+
+
+def test_readme_reader_decodes_both_payload_forms():
+    """The outside client's ``read`` of the README (Subscribe from outside) gives what ``wire.decode`` gives for a
+    real roller_loads and ring_forces block, binary (the default) and JSON."""
+    from livehelp import ExactEstimator
+
+    from twin.config import BearingConfig
+    from twin.physics.contact import RPM
+    from twin.physics.simulator import Simulator
+    from twin.service import wire
+
+    section = (ROOT / "README.md").read_text(encoding="utf-8").split("#### Subscribe from outside", 1)[1]
+    code = re.search(r"^```python\n(.*?)^```", section, flags=re.S | re.M).group(1)
+    ns: dict = {}
+    exec(code, ns)  # the block only defines read(); the next one subscribes
+    cfg = BearingConfig()
+    b = Simulator(cfg, max_load=13000).advance(np.tile([0.0, -13000.0], (20, 1)), 3000 * RPM)
+    st = wire.state_message("b0", 7, cfg, b)
+    est = ExactEstimator()
+    pred = est.predict(cfg, b.ir_pos, b.ir_vel, b.or_pos, b.or_vel, b.f_ext, roller_angles=b.roller_angles)
+    for msg in wire.prediction_messages(st, pred, est.model_id, sent=1.7e9):
+        for binary in (True, False):
+            payload = wire.encode(msg, binary=binary)
+            got, ref = ns["read"](payload), wire.decode(payload)
+            assert wire.is_binary(payload) == binary
+            assert {k: got[k] for k in ("bearing_id", "seq", "t0", "dt", "n", "sent", "model")} == {
+                "bearing_id": "b0", "seq": 7, "t0": ref.t0, "dt": ref.dt, "n": 20, "sent": 1.7e9, "model": est.model_id}
+            assert set(got) == {*wire.HEADER, "sent", "model", *wire.ARRAYS[msg.kind]}
+            for k in wire.ARRAYS[msg.kind]:
+                assert got[k].dtype == np.float64 and np.array_equal(got[k], ref[k]) and got[k].shape == ref[k].shape

@@ -33,14 +33,14 @@ SINE_FREQUENCY = 2.0
 STATS_PERIOD = 5.0
 #: s the simulator waits for subscribers on state and truth before its first block
 WAIT_SUBSCRIBERS = 10.0
-#: payload format of the published blocks (twin.service.wire.PAYLOAD_FORMATS): JSON, which any client reads; "binary"
-#: (raw little-endian arrays behind a JSON header) is the option for the twin's own streams at high rates
-PAYLOAD = "json"
-#: the simulator's state and truth blocks: binary, read by the twin's own nodes (every node reads both forms). At the
-#: 10 kHz default with JSON everywhere the four nodes fell behind (bench_live 60 s, quiet machine: latency p50 424 ms,
-#: p99 2.4 s); with binary state and truth the same run kept up (p50 13 ms, p99 56 ms). Predictions stay JSON
-#: (PAYLOAD) for outside clients.
-STATE_PAYLOAD = "binary"
+#: payload format of every published block (twin.service.wire.PAYLOAD_FORMATS; every node reads both): "binary" (raw
+#: little-endian float64 arrays behind a JSON header, which a client reads with a JSON parser and numpy), or "json".
+#: At the 10 kHz default with JSON everywhere the four nodes fell behind (bench_live 60 s, quiet machine: latency
+#: p50 424 ms, p99 2.4 s); with binary state and truth the same run kept up (p50 13 ms, p99 56 ms). The predictions
+#: stayed JSON for outside clients until the 600 s runs of 2026-12-22 (alternating, bench_live.py): p99 9.2 and
+#: 9.6 ms binary against 10.0 and 14.1 ms JSON, and 2-4 % of a core less in each of the inference node, the recorder
+#: and the monitor
+PAYLOAD = "binary"
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
 #: s of stream each publisher keeps in its Zenoh cache, so a restarted subscriber recovers what it missed (twice the

@@ -171,11 +171,11 @@ def sample_period(args: argparse.Namespace) -> float | None:
 
 def add_payload_arg(p: argparse.ArgumentParser, default: str = defaults.PAYLOAD, flag: str = "--payload",
                     what: str = "the published blocks") -> argparse.Action:
-    """--payload json|binary (or ``flag``): the format of the blocks a node publishes (receivers read both)."""
+    """--payload binary|json (or ``flag``): the format of the blocks a node publishes (receivers read both)."""
     return p.add_argument(flag, choices=wire.PAYLOAD_FORMATS, default=default,
-                          help=f"format of {what}: json (any client reads it) or binary (raw little-endian arrays "
-                               f"behind a JSON header, Zenoh encoding {wire.BINARY_ENCODING}); every node reads both "
-                               f"(default {default})")
+                          help=f"format of {what}: binary (raw little-endian float64 arrays behind a JSON header, "
+                               f"Zenoh encoding {wire.BINARY_ENCODING}) or json (text for any JSON parser); every "
+                               f"node reads both (default {default})")
 
 
 def add_recorder_rate_args(p: argparse.ArgumentParser) -> list[argparse.Action]:

@@ -67,7 +67,8 @@ Health and alerts are documents, not sample blocks: they are defined here as JSO
 :func:`check_document` enforces: types, enums, bounds, lengths, required and no extra fields) and
 validated as strictly as the blocks (:func:`encode_document`, :func:`decode_document`).
 
-Binary payloads (``encode(msg, binary=True)``, the nodes' ``--payload binary``): the same fields, names,
+Binary payloads (``encode(msg, binary=True)``, what the nodes publish by default; ``--payload json`` for JSON,
+``twin.service.defaults.PAYLOAD``): the same fields, names,
 units and validation, with the arrays as raw little-endian float64 instead of JSON lists, declared with
 the Zenoh encoding :data:`BINARY_ENCODING`. Layout: the 4 bytes :data:`BINARY_MAGIC`, a little-endian
 uint32 ``H``, ``H`` bytes of a JSON header (the JSON message's fields without the arrays, plus
@@ -75,8 +76,8 @@ uint32 ``H``, ``H`` bytes of a JSON header (the JSON message's fields without th
 space-padded so the data starts 8-byte aligned), then the arrays' data back to back, C order.
 :func:`decode` takes either form (a JSON payload cannot start with the magic); a binary payload whose
 header or byte count disagrees with its shapes is rejected (``malformed_json`` for the header,
-``bad_shape`` for the sizes), and NaN/inf in its data is ``non_finite`` as in JSON. JSON stays the
-default for everything published, so outside clients need nothing but a JSON parser.
+``bad_shape`` for the sizes), and NaN/inf in its data is ``non_finite`` as in JSON. A client needs a JSON
+parser for the header and a way to view bytes as float64 (the README's ten-line ``read`` with numpy).
 
 Decoding never trusts the sender: a bad payload raises :class:`WireError` whose ``reason`` names
 the class of fault, so a node can count rejects per reason and carry on (counting and sequence
