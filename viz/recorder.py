@@ -62,6 +62,11 @@ TIMELINE = "sim_time"
 MAX_PENDING = 2048
 #: default s of stream time a series collects before it is sent as one column batch
 FLUSH_S = defaults.RECORD_FLUSH
+#: the column batches end at FLUSH_PHASE of a flush period past its whole multiples of stream time (half a second at
+#: the defaults), away from the monitor's health evaluation at whole seconds: the two nodes' once-a-second work
+#: would otherwise land on the same blocks (a 120 s bench_live run found 98 of its 120 slowest blocks in the first
+#: 20 of each second)
+FLUSH_PHASE = 0.5
 #: truth: a thin blue line, drawn over the GNN's wide translucent orange band (Rerun draws ``pred`` before
 #: ``truth``), so both stay visible where they coincide; mid-tone colours read on dark and light themes (RGBA)
 TRUTH_COLOR = (30, 90, 220, 255)
@@ -282,7 +287,7 @@ class Recorder:
         self.series_rate, self.draw_rate, self.flush_s = series_rate or None, draw_rate or None, float(flush_s)
         #: series waiting to be sent: entity -> (times, values) of each block
         self._columns: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
-        self._columns_t0: float | None = None  # stream time of the oldest waiting sample
+        self._flush_at: float | None = None  # stream time (s) the waiting series go out at
         self._last_drawing_t = -math.inf
         self.column_batches = 0  # send_columns calls
         #: the drawing's colour scale, 0..q_range N (fixed for the whole recording)
@@ -471,10 +476,17 @@ class Recorder:
         ts, vs = self._columns.setdefault(entity, ([], []))
         ts.append(np.asarray(t, dtype=np.float64))
         vs.append(np.asarray(values, dtype=np.float64))
-        if self._columns_t0 is None:
-            self._columns_t0 = float(t[0])
-        if float(t[-1]) - self._columns_t0 >= self.flush_s:
+        if self._flush_at is None:
+            self._flush_at = self._period_end(float(t[0]))
+        if float(t[-1]) >= self._flush_at:
             self.flush_columns()
+            self._flush_at = self._period_end(float(t[-1]))
+
+    def _period_end(self, t: float) -> float:
+        """The first end of a flush period after stream time ``t`` (s): FLUSH_PHASE of a period past one of its
+        multiples (-inf for flush_s 0: every block goes out at once)."""
+        f = self.flush_s
+        return (math.floor(t / f - FLUSH_PHASE) + 1 + FLUSH_PHASE) * f if f > 0 else -math.inf
 
     def flush_columns(self) -> None:
         """Send every queued series as one ``send_columns`` batch per entity."""
@@ -486,7 +498,6 @@ class Recorder:
             self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=cols)
             self.column_batches += 1
         self._columns.clear()
-        self._columns_t0 = None
 
     def _decimation(self, msg: wire.Message) -> np.ndarray | slice:
         """Which samples of ``msg`` the decimated series keep: every k-th of the stream (k = sample rate over

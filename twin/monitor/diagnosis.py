@@ -18,6 +18,7 @@ contact force points along e(phi) of the dent, refined to the roller positions o
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, field
 
@@ -126,14 +127,21 @@ def residual_signal(residual: np.ndarray) -> np.ndarray:
     return np.hypot(r[:, 0], r[:, 1])
 
 
+@functools.lru_cache(maxsize=64)
+def band_pass(lo: float, hi: float, fs: float) -> np.ndarray:
+    """The 4th-order Butterworth band-pass from ``lo`` to ``hi`` Hz at ``fs`` Hz as second-order sections, designed
+    once per band and rate (scipy's design takes 2 ms, a fifth of a live health evaluation's spectrum); callers get
+    the cached array: copy it before changing it."""
+    return signal.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
+
+
 def envelope_spectrum(x: np.ndarray, fs: float, band: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Band-pass (4th-order Butterworth, zero phase), Hilbert envelope, and the envelope's power spectrum
     (Hann window): returns (frequencies Hz, power, envelope)."""
     lo, hi = band[0], min(band[1], 0.45 * fs)
     if not 0 < lo < hi:
         raise TwinError(f"band-pass {band} Hz does not fit a sample rate of {fs:g} Hz")
-    sos = signal.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
-    filtered = signal.sosfiltfilt(sos, x - np.mean(x))
+    filtered = signal.sosfiltfilt(band_pass(lo, hi, fs).copy(), x - np.mean(x))  # scipy wants it writable
     env = np.abs(signal.hilbert(filtered))
     nfft = 1 << int(math.ceil(math.log2(4 * len(env))))  # zero padding: interpolated lines
     freqs, power = signal.periodogram(env - env.mean(), fs=fs, window="hann", nfft=nfft, scaling="spectrum")
