@@ -64,7 +64,7 @@ MAX_PENDING = 2048
 FLUSH_S = defaults.RECORD_FLUSH
 #: the column batches end at FLUSH_PHASE of a flush period past its whole multiples of stream time (half a second at
 #: the defaults), away from the monitor's health evaluation at whole seconds: the two nodes' once-a-second work
-#: would otherwise land on the same blocks (a 120 s bench_live run found 98 of its 120 slowest blocks in the first
+#: would otherwise land on the same blocks (a 120 s bench_live run found 85 of its 120 slowest blocks in the first
 #: 20 of each second)
 FLUSH_PHASE = 0.5
 #: truth: a thin blue line, drawn over the GNN's wide translucent orange band (Rerun draws ``pred`` before
