@@ -59,12 +59,16 @@ def test_drawing_rate_is_limited_in_stream_time(tmp_path):
 
 
 def test_series_are_sent_in_batches(tmp_path):
-    """30 blocks of 10 ms: one column batch per entity per 0.25 s of stream (2 chunks, every row), or per block with
-    flush_s 0."""
+    """30 blocks of 10 ms: one column batch per entity per 0.25 s of stream (2 chunks, every row), the first ending in
+    the block that reaches half a period (0.125 s, FLUSH_PHASE: off the monitor's whole seconds), the last at close;
+    or one per block with flush_s 0."""
     cfg = BearingConfig(sample_period=1e-3, integrator_step=2e-6)
     path, rec = record(tmp_path, cfg, 30, flush_s=0.25)
     entity = f"{roller_entity(3)}/truth"
     assert len([c for c in chunks(path, entity) if not c.is_static]) == 2
+    first = next(c for c in chunks(path, "state/f_ext") if not c.is_static)  # the series whose block sends the batch
+    t = first.to_record_batch().column("sim_time").to_numpy().astype("timedelta64[ns]").astype(np.int64) * 1e-9
+    assert t.min() == 0.0 and t.max() == pytest.approx(0.129)  # blocks 0-12 (0.12-0.129 s reaches 0.125 s)
     np.testing.assert_allclose(scalars(path, entity)[0], np.arange(30 * N) * 1e-3, atol=1e-12)
     batched = rec.column_batches
     path, rec = record(tmp_path, cfg, 30, name="each.rrd", flush_s=0.0)
