@@ -68,8 +68,7 @@ def main() -> None:
     load_before = os.getloadavg()
     cfg = BearingConfig().replace(sample_period=1.0 / defaults.SAMPLE_RATE, integrator_step=defaults.INTEGRATOR_STEP)
     keys = Authenticator(new_key())  # every message signed and checked, as under twin up
-    sim = SimNode(None, cfg, SimSettings(shaft_speed=defaults.DEMO_SPEED_RPM * RPM, payload=defaults.PAYLOAD),
-                  auth=keys)
+    sim = SimNode(None, cfg, SimSettings(shaft_speed=defaults.DEMO_SPEED_RPM * RPM), auth=keys)
     infer = InferNode(None, cfg, load_estimator(defaults.MODEL), payload=args.payload, auth=keys)
     n = args.blocks
     blocks: list[tuple[bytes, bytes]] = []  # (state, truth) payloads

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import procs
 
-from twin.service import defaults
+from twin.service import defaults, wire
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the scenario of tests/test_restarts.py::test_twin_up_restarts_killed_nodes_and_loses_nothing
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="busy processes at nice 0 beside the twin (default 2: one per core here)")
     p.add_argument("--sample-rate", type=int, default=RATE_HZ, help=f"the stream's Hz (default {RATE_HZ})")
     p.add_argument("--block", type=int, default=BLOCK, help=f"samples per block (default {BLOCK})")
-    p.add_argument("--state-payload", choices=("json", "binary"), default=defaults.PAYLOAD,
+    p.add_argument("--state-payload", choices=wire.PAYLOAD_FORMATS, default=defaults.PAYLOAD,
                    help=f"the state and truth blocks' format (default {defaults.PAYLOAD}, as twin up)")
     p.add_argument("--background-idle", action=argparse.BooleanOptionalAction, default=defaults.BACKGROUND_IDLE,
                    help="the recorder and the monitor at SCHED_IDLE (default as twin up)")

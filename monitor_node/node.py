@@ -27,9 +27,8 @@ class MonitorNode:
     plant has none), feeds a :class:`twin.service.monitoring.Monitor`, publishes its health documents on
     ``twin/health/<id>`` and its alerts on ``twin/alerts/<id>``.
 
-    It runs beside the inference node rather than inside it: the inference node keeps its per-block latency
-    budget, and the monitor reads the twin's estimates, which the inference node publishes only once it has
-    answered the block. Every payload that breaks the wire contract, repeats or reorders ``seq`` is counted by reason,
+    It runs beside the inference node rather than inside it, so that the inference node keeps its per-block latency
+    budget. Every payload that breaks the wire contract, repeats or reorders ``seq`` is counted by reason,
     logged and skipped.
     """
 

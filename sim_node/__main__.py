@@ -19,7 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = node_cli.node_parser("twin-sim", "Simulate the bearing under a load profile, paced to wall-clock time, "
                                          "and publish state and truth blocks on twin/state/<id>, twin/truth/<id>.")
     node_cli.add_simulator_args(p)
-    node_cli.add_payload_arg(p, defaults.PAYLOAD, what="the state and truth blocks")
+    node_cli.add_payload_arg(p, what="the state and truth blocks")
     p.add_argument("--wait-nodes", type=node_list, default=(), metavar="NODE,...",
                    help=f"before the first block, also wait (up to --wait-subscribers s) until these nodes' "
                         f"liveliness tokens are visible, e.g. infer,viz,monitor (of {','.join(wire.NODES)})")

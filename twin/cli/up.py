@@ -150,7 +150,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-restarts", type=nonneg_int, default=RESTART_BUDGET, metavar="N",
                    help=f"restarts of each node before twin up gives up (default {RESTART_BUDGET}; 0 = none)")
     add_payload_arg(p, what="the predictions (roller_loads, ring_forces)")  # passed on to the inference node
-    add_payload_arg(p, defaults.PAYLOAD, "--state-payload", "the simulator's state and truth blocks")
+    add_payload_arg(p, flag="--state-payload", what="the simulator's state and truth blocks")
     recorder_actions = add_recorder_rate_args(p)  # passed on to the recorder
     g = p.add_argument_group("fleet")
     g.add_argument("--bearings", type=positive_int, default=None, metavar="N",

@@ -38,8 +38,8 @@ WAIT_SUBSCRIBERS = 10.0
 #: At the 10 kHz default with JSON everywhere the four nodes fell behind (bench_live 60 s, quiet machine: latency
 #: p50 424 ms, p99 2.4 s); with binary state and truth the same run kept up (p50 13 ms, p99 56 ms). The predictions
 #: stayed JSON for outside clients until the 600 s runs of 2026-12-22 (alternating, bench_live.py): p99 9.2 and
-#: 9.6 ms binary against 10.0 and 14.1 ms JSON, and 2-4 % of a core less in each of the inference node, the recorder
-#: and the monitor
+#: 9.6 ms binary against 10.0 and 14.1 ms JSON, and in the first pair 1-2 % of a core less in each of the inference
+#: node, the recorder and the monitor
 PAYLOAD = "binary"
 #: the recorder's default output
 RECORDING = Path("recordings/twin.rrd")
